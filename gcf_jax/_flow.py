@@ -11,7 +11,6 @@ import jax.numpy as jnp
 import jax.random as jr
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
-from . import _vjp
 from ._state import check_finite, check_state, merge, split
 from .nn import RFF, _check_count, _check_positive
 
@@ -189,11 +188,8 @@ class Contactomorphism(eqx.Module):
     and for trained weights much larger than the initial ones, expect float32 round-trip
     error to grow and, eventually, overflow.
 
-    **Arguments:** as `ContactFlow`, plus `num_flows` (`K`, paper 12), `unroll`
-    (`True`, or an int passed to `lax.scan`) and `vjp`: `"autodiff"` or `"manual"` (the
-    private `_forward`/`_inverse` used in training get a hand-written reverse mode that
-    stores only the per-flow input states and recomputes the features, `gcf_jax._vjp`;
-    the public `forward`/`inverse` always use the autodiff path, so `jax.jacfwd` works).
+    **Arguments:** as `ContactFlow`, plus `num_flows` (`K`, paper 12) and `unroll`
+    (`True`, or an int passed to `lax.scan`).
 
     ```python
     phi = gcf.Contactomorphism(2, key=jr.key(0))    # paper defaults: K=12, tau=0.2, n_f=200
@@ -206,7 +202,6 @@ class Contactomorphism(eqx.Module):
     num_flows: int = eqx.field(static=True)
     d: int = eqx.field(static=True)
     unroll: int | bool = eqx.field(static=True)
-    vjp: str = eqx.field(static=True)
 
     def __init__(
         self,
@@ -222,12 +217,9 @@ class Contactomorphism(eqx.Module):
         shared_features: bool = False,
         trig: str = "auto",
         unroll: int | bool = True,
-        vjp: str = "autodiff",
         key: PRNGKeyArray,
     ):
         _check_count(num_flows=num_flows)
-        if vjp not in ("autodiff", "manual"):
-            raise ValueError(f"`vjp` must be 'autodiff' or 'manual', got {vjp!r}.")
         make = lambda k: ContactFlow(
             d,
             features=features,
@@ -244,7 +236,6 @@ class Contactomorphism(eqx.Module):
         self.num_flows = num_flows
         self.d = d
         self.unroll = unroll
-        self.vjp = vjp
 
     def _scan(self, x, method: str, reverse: bool):
         params, static = eqx.partition(self.flows, eqx.is_array)
@@ -257,15 +248,10 @@ class Contactomorphism(eqx.Module):
         return y
 
     def _forward(self, x: Float[Array, " D"]) -> Float[Array, " D"]:
-        # The training path: with `vjp="manual"`, reverse mode is hand-written (no forward
-        # mode, so the public `forward` below keeps the autodiff path for `jax.jacfwd`).
-        if self.vjp == "manual":
-            return _vjp.apply(self.flows, x, inverse=False, unroll=self.unroll)
+        # Unchecked: the training and prediction paths check their inputs once, outside.
         return self._scan(x, "forward", reverse=False)
 
     def _inverse(self, z: Float[Array, " D"]) -> Float[Array, " D"]:
-        if self.vjp == "manual":
-            return _vjp.apply(self.flows, z, inverse=True, unroll=self.unroll)
         return self._scan(z, "inverse", reverse=True)
 
     def forward(self, x: ArrayLike) -> Float[Array, " D"]:

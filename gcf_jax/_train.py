@@ -36,6 +36,16 @@ class TrainConfig:
     - `clip`: global-norm gradient clipping (paper: 0.1). `l2`: L2 penalty (paper: 1e-10).
     - `max_loss`: steps whose loss exceeds it, or is not finite, are skipped (paper: 1e3).
     - `w_x`, `w_z`: weights of the ambient and latent terms of eq. 10 (paper: 1, 0.01).
+    - `w_q`, `w_p`, `w_s`: relative weights of the position, momentum and action errors
+      inside the ambient term (paper: 1, 1, 1). Demonstrations pass the same place at
+      different speeds, so the momentum error can dominate eq. 10 and trade position
+      accuracy for it; `w_p < 1` puts the weight where DTWD measures.
+    - `w_goal`: weight of an extra term `|q(φ⁻¹(0)) - q_goal|² + |p(φ⁻¹(0))|²` per member
+      (default 0: the paper's loss). It pins the decoded latent attractor to the goal at
+      rest, `q_goal` being the mean final position of the demonstrations. Eq. 10 alone
+      only sees the finite demonstrations, which end before the latent state reaches its
+      attractor, so rollouts that run longer can settle beside the goal. Only meaningful
+      for a latent with an attractor at 0 (`damped`, `Damped`).
     - `mix_decoders`: Algorithm 2 (each member's latent trajectory is decoded by a member
       drawn with replacement each step); `False` decodes with the member itself.
     - `horizon`, `horizon_final`, `horizon_epochs`: multiple shooting. The latent rollout
@@ -57,6 +67,10 @@ class TrainConfig:
     max_loss: float = 1e3
     w_x: float = 1.0
     w_z: float = 0.01
+    w_q: float = 1.0
+    w_p: float = 1.0
+    w_s: float = 1.0
+    w_goal: float = 0.0
     mix_decoders: bool = True
     horizon: int | None = None
     horizon_final: int | None = None
@@ -74,7 +88,7 @@ class TrainConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
                 raise ValueError(f"`{name}` must be a finite number > 0, got {v!r}.")
-        for name in ("l2", "w_x", "w_z"):
+        for name in ("l2", "w_x", "w_z", "w_q", "w_p", "w_s", "w_goal"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0):
                 raise ValueError(f"`{name}` must be a number >= 0, got {v!r}.")
@@ -165,15 +179,21 @@ def _shooting(H, rate, zbar, dts, horizon):
     return jnp.concatenate([zbar[:1], zs], axis=0)
 
 
-def _member_loss(encoder, decoder, H, rate, batch: Batch, horizon, w_x, w_z):
-    """Eq. 10 for one encoder/decoder pair, mean over the unmasked states of the batch."""
+def _member_loss(encoder, decoder, H, rate, batch: Batch, horizon, w_x, w_z, parts):
+    """Eq. 10 for one encoder/decoder pair, mean over the unmasked states of the batch.
+    `parts = (w_q, w_p, w_s)` weighs the components of the ambient error."""
     B, T, D = batch.states.shape
+    d = (D - 1) // 2
+    w_q, w_p, w_s = parts
+    weights = jnp.concatenate(
+        [jnp.full((d,), w_q), jnp.full((d,), w_p), jnp.full((1,), w_s)]
+    ).astype(batch.states.dtype)
     # The maps run on all states as one flat batch: nested vmaps over (B, T) give XLA's CPU
     # backend a layout about twice as slow.
     zbar = jax.vmap(encoder._forward)(batch.states.reshape(B * T, D)).reshape(B, T, D)
     zs = jax.vmap(lambda zb, dt: _shooting(H, rate, zb, dt, horizon))(zbar, batch.dts)
     xhat = jax.vmap(decoder._inverse)(zs.reshape(B * T, D)).reshape(B, T, D)
-    err = w_x * jnp.sum((xhat - batch.states) ** 2, axis=-1)
+    err = w_x * jnp.sum(weights * (xhat - batch.states) ** 2, axis=-1)
     err = err + w_z * jnp.sum((zs - zbar) ** 2, axis=-1)
     return jnp.sum(jnp.where(batch.mask, err, 0.0)) / jnp.sum(batch.mask)
 
@@ -186,13 +206,17 @@ def gcf_loss(
     *,
     w_x: float = 1.0,
     w_z: float = 0.01,
+    parts: tuple[float, float, float] = (1.0, 1.0, 1.0),
+    w_goal: float = 0.0,
 ) -> Float[Array, ""]:
     """The loss of paper eq. 10, mean over time steps, trajectories and members.
 
     Member `n` encodes the data and runs the latent flow; member `decoders[n]` decodes it
     (Algorithm 2; `decoders = arange(N)` is N independent copies of Algorithm 1). The
     latent rollout restarts from the encoded data every `horizon` steps (multiple shooting;
-    a horizon at least the trajectory length is the plain eq. 10).
+    a horizon at least the trajectory length is the plain eq. 10). `parts` weighs the
+    position, momentum and action errors of the ambient term (`TrainConfig.w_q/w_p/w_s`);
+    `w_goal` weighs the attractor term (`TrainConfig.w_goal`).
     """
     params, static = eqx.partition(model.maps, eqx.is_array)
     dec_params = jax.tree.map(lambda a: a[decoders], params)
@@ -200,9 +224,21 @@ def gcf_loss(
 
     def member_loss(enc_p, dec_p):
         enc, dec = eqx.combine(enc_p, static), eqx.combine(dec_p, static)
-        return _member_loss(enc, dec, H, rate, batch, horizon, w_x, w_z)
+        return _member_loss(enc, dec, H, rate, batch, horizon, w_x, w_z, parts)
 
-    return jnp.mean(jax.vmap(member_loss)(params, dec_params))
+    loss = jnp.mean(jax.vmap(member_loss)(params, dec_params))
+    if w_goal:
+        loss = loss + w_goal * _goal_loss(model, batch)
+    return loss
+
+
+def _goal_loss(model: GCF, batch: Batch) -> Float[Array, ""]:
+    # Padded steps repeat the final state, so the last column holds every final state.
+    d = model.d
+    goal = jnp.mean(batch.states[:, -1, :d], axis=0)
+    rest = jnp.zeros(2 * d + 1, batch.states.dtype)
+    x = model.decode_normalised(rest)
+    return jnp.mean(jnp.sum((x[:, :d] - goal) ** 2 + x[:, d : 2 * d] ** 2, axis=-1))
 
 
 # ---------------------------------------------------------------------------- optimiser
@@ -220,6 +256,10 @@ class _StepSpec:
     max_loss: float
     w_x: float
     w_z: float
+    w_q: float
+    w_p: float
+    w_s: float
+    w_goal: float
     mix_decoders: bool
 
     @classmethod
@@ -264,7 +304,10 @@ def _run_chunk(state: TrainState, static, batch, horizons, epochs, config: _Step
 
     def loss_fn(params, decoders, horizon):
         model = eqx.combine(params, static)
-        return gcf_loss(model, batch, decoders, horizon, w_x=config.w_x, w_z=config.w_z)
+        return gcf_loss(
+            model, batch, decoders, horizon, w_x=config.w_x, w_z=config.w_z,
+            parts=(config.w_q, config.w_p, config.w_s), w_goal=config.w_goal,
+        )
 
     def epoch(state: TrainState, horizon):
         key, sub = jr.split(state.key)

@@ -19,9 +19,12 @@ normalised time). Results carry the normaliser to give positions back in the use
 
 **The cost.** Per step `t` of the horizon,
 
-    c_t = w_sigma · σ_z(z_t) + w_obstacle · E_obs(z_t) + w_effort · |u_t|²,
+    c_t = w_sigma · (σ_z(z_t) - σ_0)_+ + w_obstacle · E_obs(z_t) + w_effort · |u_t|²,
 
-summed over the horizon and multiplied by `dt`. `σ_z` is `GCF.sigma_z`, the ensemble's
+summed over the horizon and multiplied by `dt`. `σ_0 = config.sigma_floor` (default 0, the
+paper's cost) is the uncertainty the ensemble has on its own demonstrations
+(`uncertainty_floor`): below it the control has nothing to reduce, so on the data the
+optimal control is exactly zero instead of chasing the members' residual disagreement. `σ_z` is `GCF.sigma_z`, the ensemble's
 latent variance summed over components (paper eq. 14). Eq. 18 writes `σ_z²`; `GCF.sigma_z`
 is already a variance (a squared spread), so it is used as it is: the cost is then quadratic
 in the members' disagreement, like the effort term is quadratic in `u`.
@@ -60,6 +63,7 @@ __all__ = [
     "single_member",
     "solve",
     "track",
+    "uncertainty_floor",
     "with_latent",
 ]
 
@@ -85,6 +89,8 @@ class ControlConfig:
     - `cost_stride`: evaluate `σ_z` (the expensive term: it decodes and re-encodes with every
       member) only at every `cost_stride`-th state of the horizon, weighted by the stride so
       that the sum keeps its scale. The obstacle and effort terms are cheap and use every step.
+    - `sigma_floor`: `σ_0 >= 0`; only `σ_z` above it is penalised (`uncertainty_floor`
+      measures it on the training data).
     - `u_max`: after every iteration each `u_t` is clipped to norm `u_max`, and a non-finite
       gradient counts as zero: far from the data `σ_z`'s gradient can spike (the decoders
       extrapolate), and one huge step would throw the latent state where the maps overflow.
@@ -102,6 +108,7 @@ class ControlConfig:
     w_obstacle: float = 1.0
     w_effort: float = 0.05
     cost_stride: int = 1
+    sigma_floor: float = 0.0
     u_max: float = 10.0
 
     def __post_init__(self):
@@ -113,7 +120,7 @@ class ControlConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"`{name}` must be a finite number > 0, got {v!r}.")
-        for name in ("w_sigma", "w_obstacle", "w_effort"):
+        for name in ("w_sigma", "w_obstacle", "w_effort", "sigma_floor"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"`{name}` must be a finite number >= 0, got {v!r}.")
@@ -281,11 +288,38 @@ def plan_cost(
     _, zs = jax.lax.scan(step, z0, plan)
     k = config.cost_stride
     # States z_k, z_2k, ...: σ_z costs 2N map evaluations, the rest is cheap.
-    sigma = k * jnp.sum(jax.vmap(model.sigma_z)(zs[k - 1 :: k]))
+    excess = jax.nn.relu(jax.vmap(model.sigma_z)(zs[k - 1 :: k]) - config.sigma_floor)
+    sigma = k * jnp.sum(excess)
     cost = config.w_sigma * sigma + config.w_effort * jnp.sum(plan**2)
     if obstacle is not None:
         cost = cost + config.w_obstacle * jnp.sum(jax.vmap(obstacle.energy)(zs))
     return cost * dt
+
+
+def uncertainty_floor(model: GCF, dataset, *, quantile: float = 0.95) -> float:
+    """The `quantile` of `σ_z` over the encoded training states (normalised units): the
+    ensemble's disagreement on its own demonstrations, a `ControlConfig.sigma_floor`.
+
+    ```python
+    config = gcf.control.ControlConfig(sigma_floor=gcf.control.uncertainty_floor(model, data))
+    ```
+    """
+    _check_model(model)
+    if not 0.0 <= quantile <= 1.0:
+        raise ValueError(f"`quantile` must be in [0, 1], got {quantile!r}.")
+    states = jnp.asarray(np.concatenate(dataset.states))
+    if states.shape[-1] != 2 * model.d + 1:
+        raise ValueError(
+            f"`dataset` has states of width {states.shape[-1]}, the model needs {2 * model.d + 1}."
+        )
+    sigma = _sigma_on_states(model, states)
+    return float(np.quantile(np.asarray(sigma), quantile))
+
+
+@eqx.filter_jit
+def _sigma_on_states(model: GCF, states):
+    z = jax.vmap(lambda x: jnp.mean(model.encode_normalised(x), axis=0))(states)
+    return jax.vmap(model.sigma_z)(z)
 
 
 def default_optimizer(config: ControlConfig) -> optax.GradientTransformation:

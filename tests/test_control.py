@@ -1,5 +1,7 @@
 """gcf.control: shooting, receding horizon, obstacles, safe stop, bad input (toy size)."""
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -53,6 +55,24 @@ def test_control_vanishes_where_uncertainty_is_low(model, data, config):
     u_on, u_off = _mean_control(model, config, on), _mean_control(model, config, off)
     assert u_off > 0
     assert u_on <= 0.05 * u_off, (u_on, u_off)
+
+
+def test_uncertainty_floor_zeroes_control_on_the_data(model, data, config):
+    floor = gcf.control.uncertainty_floor(model, data, quantile=1.0)
+    assert floor > 0
+    floored = dataclasses.replace(config, sigma_floor=floor)
+    x = jnp.asarray(data.states[0][0])
+    z0 = jnp.mean(model.encode_normalised(x), axis=0)
+    # A plan from a data state whose horizon stays below the floor costs only its effort.
+    short = dataclasses.replace(floored, horizon=2)
+    plan, cost = gcf.control.solve(model, z0, config=short)
+    assert float(jnp.max(jnp.abs(plan))) == 0.0 and float(cost) == 0.0
+    # Off the data the floor only lowers the cost: the control still acts.
+    far = jnp.mean(model.encode_normalised(jnp.asarray(grid_starts(data, n=2, margin=0.5)[0])), 0)
+    plan, _ = gcf.control.solve(model, far, config=floored)
+    assert float(jnp.max(jnp.abs(plan))) > 0.0
+    with pytest.raises(ValueError, match="quantile"):
+        gcf.control.uncertainty_floor(model, data, quantile=2.0)
 
 
 def test_solve_lowers_the_cost_and_accepts_optax(model, data, config):
@@ -147,6 +167,7 @@ def test_safe_stop_under_load():
         (dict(w_effort=-1.0), "w_effort"),
         (dict(dt=0.0), "dt"),
         (dict(cost_stride=0), "cost_stride"),
+        (dict(sigma_floor=-1.0), "sigma_floor"),
     ],
 )
 def test_bad_config(kwargs, name):

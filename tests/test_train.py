@@ -83,6 +83,25 @@ def test_fitted_model_reproduces_the_system(trained, data):
     assert errors["fitted"] < 0.02, errors
 
 
+def test_part_weights_and_goal_term(data):
+    model = gcf.GCF(2, key=jr.key(3), **TOY)
+    batch = gcf.make_batch(data.states, data.times)
+    decoders, horizon = jnp.arange(2), jnp.asarray(batch.states.shape[1])
+    loss = lambda **kw: float(gcf.gcf_loss(model, batch, decoders, horizon, w_z=0.0, **kw))
+    # The ambient term is the sum of its parts: weights (1,0,0)+(0,1,0)+(0,0,1) give it back.
+    parts = [loss(parts=w) for w in ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))]
+    assert min(parts) > 0 and np.isclose(sum(parts), loss(), rtol=1e-5)
+    # The goal term: the decoded attractor's distance to the mean final position, at rest.
+    x = model.decode_normalised(jnp.zeros(5))
+    goal = np.mean([s[-1, :2] for s in data.states], axis=0)
+    expected = np.mean(np.sum((x[:, :2] - goal) ** 2 + x[:, 2:4] ** 2, axis=-1))
+    assert np.isclose(loss(w_goal=2.0) - loss(), 2.0 * expected, rtol=1e-4)
+    config = gcf.TrainConfig(epochs=60, chunk=30, lr=1e-2, w_goal=1.0, progress=False)
+    fitted, _ = gcf.fit(model, data, config)
+    after = _train._goal_loss(fitted, batch)
+    assert float(after) < 0.5 * float(_train._goal_loss(model, batch))
+
+
 def test_exact_epoch_count_with_partial_chunk(data):
     model = gcf.GCF(2, key=jr.key(1), **TOY)
     _, history = gcf.fit(model, data, gcf.TrainConfig(epochs=30, chunk=20, progress=False))
@@ -178,7 +197,8 @@ def test_bad_model_hyperparameters(kwargs, match):
 
 @pytest.mark.parametrize(
     "kwargs, match",
-    [({"epochs": 0}, "epochs"), ({"lr": -1.0}, "lr"), ({"w_z": -1.0}, "w_z"), ({"horizon": 0}, "horizon")],
+    [({"epochs": 0}, "epochs"), ({"lr": -1.0}, "lr"), ({"w_z": -1.0}, "w_z"), ({"horizon": 0}, "horizon"),
+     ({"w_p": -1.0}, "w_p"), ({"w_goal": -0.5}, "w_goal")],
 )
 def test_bad_train_config(kwargs, match):
     with pytest.raises(ValueError, match=match):

@@ -9,6 +9,9 @@ positions against the demonstrations), for three settings:
 - `single member + control`: a one-member GCF made of member 0 (`σ_z ≡ 0`, so the control
   vanishes: the paper's ablation point).
 
+The control penalises `σ_z` above the ensemble's own level on the training data
+(`gcf.control.uncertainty_floor`, its 95th percentile), so it acts off the data only.
+
     python benchmarks/control_generalisation.py [--model DIR] [--grid 10] [--quick]
 
 writes `benchmarks/results/control_generalisation.json` and the violin plot
@@ -17,6 +20,7 @@ The paper reports 0.69 ± 0.19 for GCF with control on LASA.
 """
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import time
@@ -103,13 +107,14 @@ def main(argv=None):
     json_path.parent.mkdir(parents=True, exist_ok=True)
     png_path.parent.mkdir(parents=True, exist_ok=True)
 
-    results = run(model, dataset, grid=grid, config=CONFIG, steps=steps)
+    config = dataclasses.replace(CONFIG, sigma_floor=gcf.control.uncertainty_floor(model, dataset))
+    results = run(model, dataset, grid=grid, config=config, steps=steps)
     violin(results, png_path)
     summary = {
         "dataset": dataset.name,
         "ensemble": model.ensemble,
         "grid": grid,
-        "config": {k: getattr(CONFIG, k) for k in CONFIG.__dataclass_fields__},
+        "config": dataclasses.asdict(config),
         "paper_gcf_with_control": "0.69 ± 0.19",
         **{
             name: {k: r[k] for k in ("mean", "std", "ratios", "steps", "seconds")}

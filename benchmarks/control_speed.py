@@ -27,7 +27,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 def control_contrast(model, dataset, config, *, far=0.1):
     """Mean `|u|` of the first solve from demonstration states against grid starts (margin
-    0.1, `p = s = 0`) farther than `far` from every demonstration point (normalised)."""
+    0.1, `p = s = 0`) farther than `far` from every demonstration point (normalised). With
+    `config.sigma_floor` at the ensemble's level on the data, the first is near zero."""
     from scipy.spatial import cKDTree
 
     from gcf_jax._evaluate import grid_starts
@@ -63,6 +64,7 @@ def main(argv=None):
     config = gcf.control.ControlConfig(
         horizon=horizon, dt=dt, iterations=args.iterations, cost_stride=args.stride,
         w_sigma=1.0, w_effort=0.005, lr=0.5,
+        sigma_floor=gcf.control.uncertainty_floor(model, dataset),
     )
     start = jnp.asarray(dataset.states[0][0]) + jnp.array([0.1, 0.1, 0.0, 0.0, 0.0])
     z = model.encode_normalised(start).mean(0)
@@ -89,6 +91,7 @@ def main(argv=None):
         "dt_data_seconds": float(dataset.normaliser.denormalise_time(dt)),
         "iterations": args.iterations,
         "cost_stride": args.stride,
+        "sigma_floor": config.sigma_floor,
         "ms_median": float(np.median(ms)),
         "ms_mean": float(ms.mean()),
         "ms_min": float(ms.min()),

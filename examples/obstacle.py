@@ -74,7 +74,7 @@ def main(argv=None):
     dt = float(np.mean(np.diff(dataset.times[args.demo])))
     config = gcf.control.ControlConfig(
         horizon=30, dt=dt, iterations=3, cost_stride=5, w_sigma=1.0, w_obstacle=5.0,
-        w_effort=0.05, lr=0.5,
+        w_effort=0.05, lr=0.5, sigma_floor=gcf.control.uncertainty_floor(model, dataset),
     )
     steps = 20 if args.quick else int(2.5 * len(demo))
     x0 = jnp.asarray(demo[0])

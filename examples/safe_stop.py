@@ -7,13 +7,14 @@ ignores `s` and runs to the goal: under load the task completes with more work. 
 safe H_C the whole latent vector field is weighted by `s²`: the reference slows and stops
 once the budget is spent, short of the goal.
 
-The reference maps are near-identity (an untrained ensemble with tiny weights), so the
-reference is the latent flow itself and the two latents can be compared on the same task;
-training an H_C ensemble on LASA was not attempted here (its latent flow slows as its own
-`s` decays, so it needs its own data and schedule). H_C is `with_latent(model, safe)`:
-the same maps with the latent Hamiltonian swapped.
+With `--model DIR` the reference is a trained ensemble (a `gcf train` run on LASA Leaf_2,
+trained there if absent) started at the first demonstration's start; H_C is
+`with_latent(model, safe)`, the same contactomorphisms with the latent Hamiltonian swapped,
+so both references go from the same start to the same decoded attractor. Without it (and
+with `--quick`) the maps are near-identity (an untrained ensemble with tiny weights) and the
+reference is the latent flow itself.
 
-    python examples/safe_stop.py [--out DIR] [--quick]
+    python examples/safe_stop.py [--model DIR] [--out DIR] [--quick]
 
 writes `DIR/safe_stop.png` (default `docs/figures/`) and prints the work done
 (`gcf.metrics.work`, normalised units) and the final distance to the goal for H_B and H_C,
@@ -38,25 +39,38 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", default=None, help="a `gcf train` run (trained if absent)")
     parser.add_argument("--out", default=str(ROOT / "docs" / "figures"))
     parser.add_argument("--quick", action="store_true", help="toy size, for the tests")
     parser.add_argument("--drag", type=float, default=0.5, help="the load: constant drag")
     parser.add_argument("--budget", type=float, default=0.15, help="actuator work allowed")
     args = parser.parse_args(argv)
 
-    features = 16 if args.quick else 200
-    damped = gcf.GCF(2, key=jr.key(0), ensemble=2, num_flows=2, features=features, init_scale=1e-3)
+    if args.model is not None and not args.quick:
+        import sys
+
+        sys.path.insert(0, str(ROOT / "benchmarks"))
+        from control_generalisation import load_or_train
+
+        damped, dataset = load_or_train(args.model)
+        x0 = jnp.asarray(dataset.states[0][0])
+        # The task's goal: where the demonstrations end.
+        goal = jnp.asarray(np.mean([q[-1] for q in dataset.positions], axis=0))
+    else:
+        features = 16 if args.quick else 200
+        damped = gcf.GCF(2, key=jr.key(0), ensemble=2, num_flows=2, features=features, init_scale=1e-3)
+        x0 = jnp.array([-0.45, 0.35, 0.0, 0.0, 0.0])  # normalised; p = 0, s set by the budget
+        goal = jnp.zeros(2)
     models = {"H_B (damped)": damped, "H_C (safe)": gcf.control.with_latent(damped, "safe")}
-    x0 = jnp.array([-0.45, 0.35, 0.0, 0.0, 0.0])  # normalised; p = 0, s set by the budget
     steps = 1500
-    start = float(jnp.linalg.norm(x0[:2]))
+    start = float(jnp.linalg.norm(x0[:2] - goal))
     runs = {}
     print(f"{'latent':14s} {'load':>6s} {'work':>8s} {'final |q|':>10s}  (start |q| {start:.3f})")
     for name, model in models.items():
         for drag in (0.0, args.drag):
             r = gcf.control.track(model, x0, steps, drag=drag, budget=args.budget)
             runs[name, drag] = r
-            end = float(jnp.linalg.norm(r.positions[-1]))
+            end = float(jnp.linalg.norm(r.positions[-1] - goal))
             done = "completes" if end < 0.02 else "stops early"
             print(f"{name:14s} {drag:6.2f} {r.work():8.4f} {end:10.4f}  {done}")
 
@@ -66,7 +80,8 @@ def main(argv=None):
         colour = "tab:blue" if name.startswith("H_B") else "tab:red"
         label = f"{name}, {'loaded' if drag else 'unloaded'}"
         t = np.asarray(r.times)
-        axes[0].plot(t, np.linalg.norm(np.asarray(r.positions), axis=1), style, color=colour, label=label)
+        dist = np.linalg.norm(np.asarray(r.positions - goal), axis=1)
+        axes[0].plot(t, dist, style, color=colour, label=label)
         axes[1].plot(t, np.asarray(r.latents[:, -1]), style, color=colour, label=label)
     axes[0].set_ylabel("distance to the goal |q|")
     axes[1].set_ylabel("latent action s (budget left)")

@@ -226,6 +226,7 @@ def cmd_rollout(args):
     config = control.ControlConfig(
         horizon=args.horizon, dt=dt, iterations=args.iterations, cost_stride=args.stride,
         w_sigma=1.0, w_effort=0.005, w_obstacle=5.0, lr=0.5,
+        sigma_floor=control.uncertainty_floor(model, dataset),
     )
     obstacle = None
     if args.obstacle is not None:

@@ -1,14 +1,15 @@
 """DTWD on LASA Leaf_2 against wall-clock training time, until convergence.
 
-    python benchmarks/lasa_fit.py [--epochs 1000] [--every 50] [--minutes 10]
-        [--out benchmarks/results/lasa_fit.json]
+    python benchmarks/lasa_fit.py [--epochs 1200] [--every 50] [--minutes 10]
+        [--ensemble 5] [--save DIR] [--out benchmarks/results/lasa_fit.json]
 
 Trains the `gcf demo` configuration (N = 5, K = 12, n_f = 200; the schedule in
 `gcf_jax.cli.demo_config`) on Leaf_2 (7 demonstrations, ×4 downsampling) and, every
 `--every` epochs, reproduces every demonstration from its first state and measures the DTWD
 to it in mm (mean over demonstrations; per point and normalised values beside it). The time
 axis is training time only: evaluation time is subtracted. Stops after `--epochs` or after
-`--minutes` of training. Writes the JSON and `lasa_fit.png` beside it. Reference: the
+`--minutes` of training; `--save DIR` writes the last model there as a `gcf train` run
+(the control benchmarks take it with `--model DIR`). Writes the JSON and `lasa_fit.png` beside it. Reference: the
 official Euclideanizing-Flows code reaches 203 mm on the same preprocessing in ~11 minutes.
 """
 
@@ -32,7 +33,9 @@ class _Stop(Exception):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--epochs", type=int, default=1000)
+    parser.add_argument("--epochs", type=int, default=1200)
+    parser.add_argument("--ensemble", type=int, default=DEMO_MODEL["ensemble"])
+    parser.add_argument("--save", default=None, help="directory for the last model")
     parser.add_argument("--every", type=int, default=50)
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--seed", type=int, default=0)
@@ -42,13 +45,15 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     dataset = gcf.cli.load_dataset(DEMO_DATASET)
-    model = gcf.GCF(dataset.dim, key=jr.key(args.seed), **DEMO_MODEL)
+    model_kwargs = {**DEMO_MODEL, "ensemble": args.ensemble}
+    model = gcf.GCF(dataset.dim, key=jr.key(args.seed), **model_kwargs)
     config = demo_config(args.epochs, args.seed)
     config = type(config)(**{**config.__dict__, "chunk": args.every, "progress": True})
-    curve, spent = [], {"eval": 0.0}
+    curve, spent, last = [], {"eval": 0.0}, {}
 
     def record(m, history):
         start = time.perf_counter()
+        last["model"] = m
         train_time = history["time"][-1] - spent["eval"]
         r = evaluate(m, dataset, grid=4)
         curve.append(
@@ -80,13 +85,16 @@ def main(argv=None):
     reached = next((c for c in curve if c["dtwd_mm"] <= EF_DTWD_MM), None)
     result = {
         "dataset": DEMO_DATASET,
-        "model": DEMO_MODEL,
+        "model": model_kwargs,
         "config": {k: v for k, v in config.__dict__.items()},
         "curve": curve,
         "best": best,
         "ef_reference_mm": EF_DTWD_MM,
         "reached_ef_at": reached,
     }
+    if args.save:
+        gcf.save(args.save, last["model"])
+        (pathlib.Path(args.save) / "dataset.json").write_text(json.dumps({"spec": DEMO_DATASET, "root": None}))
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))

@@ -48,15 +48,25 @@ def demo_config(epochs: int | None = None, seed: int = 0):
         horizon_epochs=DEMO_HORIZON_EPOCHS,
         chunk=25,
         seed=seed,
+        **DEMO_WEIGHTS,
     )
 
 
-# The demo's schedule (see benchmarks/lasa_fit.py for how it was chosen).
-DEMO_EPOCHS = 300
-DEMO_LR = 3e-3
+# The demo's schedule (benchmarks/lasa_fit.py measures it; the weights are explained in
+# docs/guide.md, "Fitting demonstrations").
+DEMO_EPOCHS = 350
+DEMO_LR = 1e-2
 DEMO_HORIZON = None
 DEMO_HORIZON_EPOCHS = 0
-DEMO_MODEL = dict(ensemble=5, num_flows=12, features=200, shared_features=True, latent_rate=1.0)
+# Position errors weigh most: demonstrations pass the same place at different speeds, and
+# with eq. 10's equal weights the momentum error dominates and DTWD worsens as the loss falls.
+DEMO_WEIGHTS = dict(w_p=0.01, w_s=0.1, w_goal=0.1)
+# A lighter latent damping (ratio ¼ instead of H_B's ½) contracts neighbouring
+# demonstrations less, so the reproductions keep their spread.
+DEMO_MODEL = dict(
+    ensemble=5, num_flows=12, features=200, shared_features=True, latent_rate=1.0,
+    latent_damping=0.5,
+)
 
 
 def _train(spec, out, *, epochs, ensemble, seed, model_kwargs=None, config=None, root=None):
@@ -141,18 +151,22 @@ def cmd_demo(args):
 
 
 def cmd_train(args):
-    from ._train import TrainConfig
+    import dataclasses
 
-    config = TrainConfig(
-        epochs=args.epochs,
+    config = dataclasses.replace(
+        demo_config(args.epochs, args.seed),
         lr=args.lr,
         horizon=args.horizon,
         horizon_epochs=args.horizon_epochs,
-        seed=args.seed,
+        w_p=args.w_p,
+        w_goal=args.w_goal,
+        chunk=50,
     )
     model_kwargs = {} if args.flows is None else {"num_flows": args.flows}
     if args.features is not None:
         model_kwargs["features"] = args.features
+    if args.latent_damping is not None:
+        model_kwargs["latent_damping"] = args.latent_damping
     _, _, history, seconds = _train(
         args.dataset,
         args.out,
@@ -288,6 +302,12 @@ def main(argv=None):
     p.add_argument("--lr", type=float, default=DEMO_LR)
     p.add_argument("--horizon", type=int, default=DEMO_HORIZON)
     p.add_argument("--horizon-epochs", type=int, default=DEMO_HORIZON_EPOCHS)
+    p.add_argument("--w-p", type=float, default=DEMO_WEIGHTS["w_p"], help="momentum weight in eq. 10")
+    p.add_argument(
+        "--w-goal", type=float, default=DEMO_WEIGHTS["w_goal"],
+        help="attractor-at-goal weight (0 for data that do not end at rest)",
+    )
+    p.add_argument("--latent-damping", type=float, default=None, help=f"default {DEMO_MODEL['latent_damping']}")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--root", default=None, help="DigiLeTs directory (or GCF_DIGILETS_DIR)")
     p.set_defaults(func=cmd_train)

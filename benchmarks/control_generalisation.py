@@ -117,7 +117,7 @@ def main(argv=None):
         "config": dataclasses.asdict(config),
         "paper_gcf_with_control": "0.69 ± 0.19",
         **{
-            name: {k: r[k] for k in ("mean", "std", "ratios", "steps", "seconds")}
+            name: {k: r[k] for k in ("mean", "std", "ratios", "steps", "diverged", "seconds")}
             for name, r in results.items()
         },
     }

@@ -44,7 +44,7 @@ import numpy as np
 import optax
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
-from . import metrics
+from . import hamiltonians, metrics
 from ._integrate import latent_step
 from ._model import GCF
 from ._state import merge, split
@@ -354,6 +354,9 @@ def _solve(model, z0, plan, config, obstacle, optimizer):
         g = jnp.where(jnp.isfinite(g), g, 0.0)
         updates, state = opt.update(g, state, u, value=value, grad=g, value_fn=cost)
         u = optax.apply_updates(u, updates)
+        # A finite but huge gradient (far off the data) can overflow the update to inf, and
+        # the norm clip below would turn inf into NaN: clip each component first.
+        u = jnp.clip(jnp.where(jnp.isnan(u), 0.0, u), -config.u_max, config.u_max)
         norm = jnp.linalg.norm(u, axis=-1, keepdims=True)
         u = u * jnp.minimum(1.0, config.u_max / jnp.maximum(norm, 1e-12))
         return u, state
@@ -638,7 +641,8 @@ def generalisation(
     with `eps` on normalised positions against `dataset.positions`.
 
     **Returns:** a JSON-ready dict: `ratios` (one per start), `mean`, `std`, `starts`,
-    `control`, `ensemble`, and `positions` (the rollouts, a nested list, for plots).
+    `control`, `ensemble`, `diverged` (rollouts that decode to non-finite states, scored 0)
+    and `positions` (the rollouts, a nested list, for plots).
 
     ```python
     ratios = gcf.control.generalisation(model, dataset, grid=10)["ratios"]
@@ -661,7 +665,13 @@ def generalisation(
         result = rollout_many(model, padded, steps, config=config, control=control)
         positions.append(np.asarray(result.states[: len(chunk), :, :d]))
     positions = np.concatenate(positions)
-    ratios = [metrics.convergence_ratio(q, dataset.positions, eps=eps) for q in positions]
+    # A rollout that leaves the maps' domain decodes to non-finite states: it converges
+    # nowhere (ratio 0) and is counted.
+    finite = np.all(np.isfinite(positions.reshape(len(positions), -1)), axis=1)
+    ratios = [
+        metrics.convergence_ratio(q, dataset.positions, eps=eps) if ok else 0.0
+        for q, ok in zip(positions, finite)
+    ]
     return {
         "ratios": ratios,
         "mean": float(np.mean(ratios)),
@@ -670,6 +680,7 @@ def generalisation(
         "control": bool(control),
         "ensemble": model.ensemble,
         "steps": steps,
+        "diverged": int(np.sum(~finite)),
         "positions": positions.tolist(),
     }
 
@@ -680,6 +691,9 @@ def generalisation(
 def with_latent(model: GCF, latent: Callable | str) -> GCF:
     """`model` with its latent Hamiltonian replaced (same contactomorphisms and normaliser).
 
+    A `latent_damping` other than 1 belongs to the damped latent: for any other latent it
+    is dropped (the safe `H_C` has no damping parameter).
+
     ```python
     safe_twin = gcf.control.with_latent(model, gcf.hamiltonians.safe)
     ```
@@ -688,6 +702,8 @@ def with_latent(model: GCF, latent: Callable | str) -> GCF:
     cfg = dataclasses.asdict(model.config)
     d = cfg.pop("d")
     cfg["latent"] = latent
+    if latent not in ("damped", hamiltonians.damped):
+        cfg["latent_damping"] = 1.0
     like = GCF(d, normaliser=model.normaliser, key=jr.key(0), **cfg)
     return eqx.tree_at(lambda m: m.maps, like, model.maps)
 

@@ -13,6 +13,13 @@ With `--model DIR` (default `/tmp/leaf2_run`, trained with `gcf train` defaults 
 on LASA Leaf_2; writes `DIR/obstacle.png` (default `docs/figures/`) and prints the minimum
 distance to the obstacle's centre, its radius and where the rollouts end (goal `*`; the
 model's attractor, its decoded latent origin, `x`).
+
+The figure in `docs/figures/obstacle.png` comes from a model with the paper's latent damping,
+whose rollouts settle at the goal without overshooting it (the demo's lighter damping fits
+the demonstrations better but overshoots the goal when a rollout runs longer than they do):
+
+    gcf train --dataset lasa:Leaf_2 --epochs 600 --latent-damping 1 --out /tmp/leaf2_d1
+    python examples/obstacle.py --model /tmp/leaf2_d1
 """
 
 import argparse

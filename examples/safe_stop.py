@@ -14,6 +14,12 @@ so both references go from the same start to the same decoded attractor. Without
 with `--quick`) the maps are near-identity (an untrained ensemble with tiny weights) and the
 reference is the latent flow itself.
 
+With a trained LASA model the comparison does not come out: the budget feedback rewrites the
+latent `s`, and a trained contactomorphism mixes `s` into the decoded position, so every
+budget update moves the reference and the PD controller spends the budget at once (both
+latents do hundreds of times the budget's work and H_C stops at the start). The figure in
+`docs/figures/` is the near-identity case.
+
     python examples/safe_stop.py [--model DIR] [--out DIR] [--quick]
 
 writes `DIR/safe_stop.png` (default `docs/figures/`) and prints the work done

@@ -120,11 +120,7 @@ def main(argv=None):
     ax.set_aspect("equal")
     ax.legend(fontsize=8, loc="best")
     ax.set_title(f"{dataset.name}: obstacle on demonstration {args.demo} (normalised)")
-    out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out / "obstacle.png", dpi=150, bbox_inches="tight")
-    plt.close(fig)
-    print(f"wrote {out / 'obstacle.png'}")
+    gcf.plot.save(fig, pathlib.Path(args.out) / "obstacle.png")
     return runs, centre
 
 

@@ -95,11 +95,7 @@ def main(argv=None):
         ax.set_xlabel("time (normalised)")
         ax.legend(fontsize=8)
     fig.suptitle(f"Safe stop: constant drag {args.drag}, budget {args.budget} (normalised work)")
-    out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out / "safe_stop.png", dpi=150, bbox_inches="tight")
-    plt.close(fig)
-    print(f"wrote {out / 'safe_stop.png'}")
+    gcf.plot.save(fig, pathlib.Path(args.out) / "safe_stop.png")
     return runs
 
 

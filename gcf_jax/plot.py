@@ -6,6 +6,7 @@ that must never open a window call `matplotlib.use("Agg")` first.
 
 from __future__ import annotations
 
+import pathlib
 from collections.abc import Sequence
 
 import numpy as np
@@ -144,4 +145,22 @@ def plot_model(model, dataset, ax=None, *, reproductions=None, grid: int = 60, m
     return ax
 
 
-__all__ = ["plot_dataset", "plot_model", "plot_trajectories"]
+def save(fig, path) -> pathlib.Path:
+    """Write `fig` to `path` (parent directories created, 150 dpi, tight box), close it and
+    say where it went.
+
+    ```python
+    gcf.plot.save(fig, "out/figure.png")
+    ```
+    """
+    import matplotlib.pyplot as plt
+
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=150, bbox_inches="tight")
+    plt.close(fig)
+    print(f"wrote {path}")
+    return path
+
+
+__all__ = ["plot_dataset", "plot_model", "plot_trajectories", "save"]

@@ -93,8 +93,7 @@ def main(argv=None):
         "reached_ef_at": reached,
     }
     if args.save:
-        gcf.save(args.save, last["model"])
-        (pathlib.Path(args.save) / "dataset.json").write_text(json.dumps({"spec": DEMO_DATASET, "root": None}))
+        gcf.cli.save_run(args.save, last["model"], DEMO_DATASET)
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))

@@ -73,7 +73,7 @@ def _train(spec, out, *, epochs, ensemble, seed, model_kwargs=None, config=None,
     import jax.random as jr
 
     from ._model import GCF
-    from ._train import fit, save
+    from ._train import fit
 
     dataset = load_dataset(spec, root=root)
     kwargs = {**DEMO_MODEL, **(model_kwargs or {})}
@@ -84,11 +84,19 @@ def _train(spec, out, *, epochs, ensemble, seed, model_kwargs=None, config=None,
     t0 = time.perf_counter()
     model, history = fit(model, dataset, config)
     seconds = time.perf_counter() - t0
-    out = pathlib.Path(out)
-    save(out, model)
-    (out / "dataset.json").write_text(json.dumps({"spec": spec, "root": root}))
+    out = save_run(out, model, spec, root=root)
     (out / "history.json").write_text(json.dumps({**history, "seconds": seconds}))
     return model, dataset, history, seconds
+
+
+def save_run(out, model, spec: str, *, root: str | None = None) -> pathlib.Path:
+    """Save `model` and the spec of its dataset to `out`, as `gcf train` does, so that
+    `gcf evaluate/predict/rollout out` find both."""
+    from ._train import save
+
+    out = save(out, model)
+    (out / "dataset.json").write_text(json.dumps({"spec": spec, "root": root}))
+    return out
 
 
 def _load_run(directory):

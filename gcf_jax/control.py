@@ -24,10 +24,11 @@ normalised time). Results carry the normaliser to give positions back in the use
 summed over the horizon and multiplied by `dt`. `σ_0 = config.sigma_floor` (default 0, the
 paper's cost) is the uncertainty the ensemble has on its own demonstrations
 (`uncertainty_floor`): below it the control has nothing to reduce, so on the data the
-optimal control is exactly zero instead of chasing the members' residual disagreement. `σ_z` is `GCF.sigma_z`, the ensemble's
-latent variance summed over components (paper eq. 14). Eq. 18 writes `σ_z²`; `GCF.sigma_z`
-is already a variance (a squared spread), so it is used as it is: the cost is then quadratic
-in the members' disagreement, like the effort term is quadratic in `u`.
+optimal control is exactly zero instead of chasing the members' residual disagreement.
+`σ_z` is `GCF.sigma_z`, the ensemble's latent variance summed over components (paper
+eq. 14). Eq. 18 writes `σ_z²`; `GCF.sigma_z` is already a variance (a squared spread), so it
+is used as it is: the cost is then quadratic in the members' disagreement, like the effort
+term is quadratic in `u`.
 """
 
 from __future__ import annotations
@@ -318,7 +319,7 @@ def uncertainty_floor(model: GCF, dataset, *, quantile: float = 0.95) -> float:
 
 @eqx.filter_jit
 def _sigma_on_states(model: GCF, states):
-    z = jax.vmap(lambda x: jnp.mean(model.encode_normalised(x), axis=0))(states)
+    z = jax.vmap(lambda x: _encode_mean(model, x))(states)
     return jax.vmap(model.sigma_z)(z)
 
 

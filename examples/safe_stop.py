@@ -1,26 +1,18 @@
 """Safe stop with the safe latent Hamiltonian H_C under load (the logic of paper Table 5).
 
 A unit point mass tracks a GCF reference through a PD controller; in the loaded case a
-constant drag opposes its motion. The actuator's positive work is taken from the latent
-action `s`, the energy budget (`gcf.control.track`). With the damped H_B the reference
-ignores `s` and runs to the goal: under load the task completes with more work. With the
-safe H_C the whole latent vector field is weighted by `s²`: the reference slows and stops
-once the budget is spent, short of the goal.
+constant drag opposes its motion. The actuator's positive work is drawn from an energy
+budget (`gcf.control.track`). With the damped H_B the reference runs to the goal: under load
+the task completes with more work. With the safe H_C = s² H_B, whose vector field carries
+the budget's square as a factor, the reference slows and stops once the budget is spent,
+short of the goal.
 
 With `--model DIR` the reference is a trained ensemble (a `gcf train` run on LASA Leaf_2,
-trained there if absent) started at the first demonstration's start; H_C is
-`with_latent(model, safe)`, the same contactomorphisms with the latent Hamiltonian swapped,
-so both references go from the same start to the same decoded attractor. Without it (and
-with `--quick`) the maps are near-identity (an untrained ensemble with tiny weights) and the
-reference is the latent flow itself.
+trained there if absent) started at the first demonstration's start, and the goal is where
+the demonstrations end. Without it (and with `--quick`) the maps are near-identity (an
+untrained ensemble with tiny weights) and the reference is the latent flow itself.
 
-With a trained LASA model the comparison does not come out: the budget feedback rewrites the
-latent `s`, and a trained contactomorphism mixes `s` into the decoded position, so every
-budget update moves the reference and the PD controller spends the budget at once (both
-latents do hundreds of times the budget's work and H_C stops at the start). The figure in
-`docs/figures/` is the near-identity case.
-
-    python examples/safe_stop.py [--model DIR] [--out DIR] [--quick]
+    python examples/safe_stop.py [--model DIR] [--out DIR] [--quick] [--drag D] [--budget W]
 
 writes `DIR/safe_stop.png` (default `docs/figures/`) and prints the work done
 (`gcf.metrics.work`, normalised units) and the final distance to the goal for H_B and H_C,
@@ -48,8 +40,11 @@ def main(argv=None):
     parser.add_argument("--model", default=None, help="a `gcf train` run (trained if absent)")
     parser.add_argument("--out", default=str(ROOT / "docs" / "figures"))
     parser.add_argument("--quick", action="store_true", help="toy size, for the tests")
-    parser.add_argument("--drag", type=float, default=0.5, help="the load: constant drag")
-    parser.add_argument("--budget", type=float, default=0.15, help="actuator work allowed")
+    parser.add_argument("--drag", type=float, default=1.0, help="the load: constant drag")
+    parser.add_argument(
+        "--budget", type=float, default=None,
+        help="actuator work allowed (default: 3 times the unloaded task's positive work)",
+    )
     args = parser.parse_args(argv)
 
     if args.model is not None and not args.quick:
@@ -58,27 +53,33 @@ def main(argv=None):
         sys.path.insert(0, str(ROOT / "benchmarks"))
         from control_generalisation import load_or_train
 
-        damped, dataset = load_or_train(args.model)
+        model, dataset = load_or_train(args.model)
         x0 = jnp.asarray(dataset.states[0][0])
         # The task's goal: where the demonstrations end.
         goal = jnp.asarray(np.mean([q[-1] for q in dataset.positions], axis=0))
     else:
         features = 16 if args.quick else 200
-        damped = gcf.GCF(2, key=jr.key(0), ensemble=2, num_flows=2, features=features, init_scale=1e-3)
-        x0 = jnp.array([-0.45, 0.35, 0.0, 0.0, 0.0])  # normalised; p = 0, s set by the budget
+        model = gcf.GCF(2, key=jr.key(0), ensemble=2, num_flows=2, features=features, init_scale=1e-3)
+        x0 = jnp.array([-0.45, 0.35, 0.0, 0.0, 0.0])  # normalised; p = 0, s = 0
         goal = jnp.zeros(2)
-    models = {"H_B (damped)": damped, "H_C (safe)": gcf.control.with_latent(damped, "safe")}
+    latents = {"H_B (damped)": False, "H_C (safe)": True}
     steps = 1500
     start = float(jnp.linalg.norm(x0[:2] - goal))
+    budget = args.budget
+    if budget is None:
+        # Enough for the unloaded task with a margin; not enough to drag the load along.
+        free = gcf.control.track(model, x0, steps, budget=None)
+        budget = 3.0 * float(free.spent[-1])
+    print(f"budget {budget:.4f} (normalised work)")
     runs = {}
-    print(f"{'latent':14s} {'load':>6s} {'work':>8s} {'final |q|':>10s}  (start |q| {start:.3f})")
-    for name, model in models.items():
+    print(f"{'latent':14s} {'load':>6s} {'work':>8s} {'W+':>8s} {'final |q|':>10s}  (start |q| {start:.3f})")
+    for name, safe in latents.items():
         for drag in (0.0, args.drag):
-            r = gcf.control.track(model, x0, steps, drag=drag, budget=args.budget)
+            r = gcf.control.track(model, x0, steps, safe=safe, drag=drag, budget=budget)
             runs[name, drag] = r
             end = float(jnp.linalg.norm(r.positions[-1] - goal))
             done = "completes" if end < 0.02 else "stops early"
-            print(f"{name:14s} {drag:6.2f} {r.work():8.4f} {end:10.4f}  {done}")
+            print(f"{name:14s} {drag:6.2f} {r.work():8.4f} {float(r.spent[-1]):8.4f} {end:10.4f}  {done}")
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for (name, drag), r in runs.items():
@@ -88,13 +89,13 @@ def main(argv=None):
         t = np.asarray(r.times)
         dist = np.linalg.norm(np.asarray(r.positions - goal), axis=1)
         axes[0].plot(t, dist, style, color=colour, label=label)
-        axes[1].plot(t, np.asarray(r.latents[:, -1]), style, color=colour, label=label)
+        axes[1].plot(t, np.asarray(r.budget), style, color=colour, label=label)
     axes[0].set_ylabel("distance to the goal |q|")
-    axes[1].set_ylabel("latent action s (budget left)")
+    axes[1].set_ylabel("budget left b")
     for ax in axes:
         ax.set_xlabel("time (normalised)")
         ax.legend(fontsize=8)
-    fig.suptitle(f"Safe stop: constant drag {args.drag}, budget {args.budget} (normalised work)")
+    fig.suptitle(f"Safe stop: constant drag {args.drag}, budget {budget:.3g} (normalised work)")
     gcf.plot.save(fig, pathlib.Path(args.out) / "safe_stop.png")
     return runs
 

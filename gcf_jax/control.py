@@ -48,7 +48,7 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 from . import hamiltonians, metrics
 from ._integrate import latent_step
 from ._model import GCF
-from ._state import merge, split
+from ._state import merge
 from .canonical import Normaliser
 
 __all__ = [
@@ -714,9 +714,10 @@ class TrackResult(eqx.Module):
 
     **Fields:** `times`; `positions` and `velocities` of the mass `(T, d)`; `forces` `(T, d)`,
     the actuator's (PD) force; `reference` `(T, d)`, the GCF reference positions; `latents`
-    `(T, 2d+1)`, the reference's latent states (`latents[:, -1]` is the remaining budget
-    `s`); `spent` `(T,)`, the actuator's cumulative positive work.
-    `work()` is `gcf.metrics.work(positions, forces)`, the actuator's (signed) work.
+    `(T, 2d+1)`, the reference's latent states; `budget` `(T,)`, the fraction of the energy
+    budget left, `b = max(1 - W⁺/budget, 0)`; `spent` `(T,)`, the actuator's cumulative
+    positive work `W⁺`. `work()` is `gcf.metrics.work(positions, forces)`, the actuator's
+    (signed) work.
     """
 
     times: Float[Array, " T"]
@@ -725,6 +726,7 @@ class TrackResult(eqx.Module):
     forces: Float[Array, "T d"]
     reference: Float[Array, "T d"]
     latents: Float[Array, "T D"]
+    budget: Float[Array, " T"]
     spent: Float[Array, " T"]
 
     def work(self) -> float:
@@ -732,14 +734,17 @@ class TrackResult(eqx.Module):
 
 
 @eqx.filter_jit
-def _track_jit(model, z0, steps, dt, load, drag, budget, s_full, kp, kd):
+def _track_jit(model, z0, steps, dt, load, drag, budget, safe, kp, kd):
     d = model.d
     ref = lambda z: jnp.mean(model.decode_normalised(z), axis=0)[:d]
     q0 = ref(z0)
+    one = jnp.ones((), q0.dtype)
 
     def body(carry, _):
-        q, v, z, q_ref, spent = carry
-        z_next = latent_step(model.latent, z, model.config.latent_rate * dt)
+        q, v, z, q_ref, spent, b = carry
+        # H_C = s² H_B with the budget in its own coordinate b: the flow of b² H is H's flow
+        # with time slowed by b², so the reference stays on the trained latent orbit.
+        z_next = latent_step(model.latent, z, model.config.latent_rate * dt * (b**2 if safe else 1.0))
         q_ref_next = ref(z_next)
         v_ref = (q_ref_next - q_ref) / dt
         f = kp * (q_ref_next - q) + kd * (v_ref - v)
@@ -750,17 +755,15 @@ def _track_jit(model, z0, steps, dt, load, drag, budget, s_full, kp, kd):
         v_new = v + dt * (f + resist)
         q_new = q + dt * v_new
         spent = spent + jnp.maximum(jnp.dot(f, q_new - q), 0.0)
-        if budget is not None:
-            # The latent action is the budget left; it can be spent, never go negative.
-            zq, zp, _ = split(z_next)
-            z_next = merge(zq, zp, s_full * jnp.maximum(1.0 - spent / budget, 0.0))
-        return (q_new, v_new, z_next, q_ref_next, spent), (q_new, v_new, f, q_ref_next, z_next, spent)
+        b = one if budget is None else jnp.maximum(1.0 - spent / budget, 0.0)
+        out = (q_new, v_new, f, q_ref_next, z_next, spent, b)
+        return (q_new, v_new, z_next, q_ref_next, spent, b), out
 
     v0 = jnp.zeros((d,), q0.dtype)
-    init = (q0, v0, z0, q0, jnp.zeros((), q0.dtype))
-    _, (qs, vs, fs, refs, zs, spent) = jax.lax.scan(body, init, None, length=steps)
+    init = (q0, v0, z0, q0, jnp.zeros((), q0.dtype), one)
+    _, (qs, vs, fs, refs, zs, spent, bs) = jax.lax.scan(body, init, None, length=steps)
     cat = lambda a, b: jnp.concatenate([a[None], b], axis=0)
-    return cat(q0, qs), cat(v0, vs), cat(fs[0], fs), cat(q0, refs), cat(z0, zs), cat(init[-1], spent)
+    return cat(q0, qs), cat(v0, vs), cat(fs[0], fs), cat(q0, refs), cat(z0, zs), cat(one, bs), cat(init[-2], spent)
 
 
 def track(
@@ -768,76 +771,81 @@ def track(
     x0: ArrayLike,
     steps: int,
     *,
+    safe: bool = False,
     dt: float = 0.0095,
     load: float = 0.0,
     drag: float = 0.0,
     budget: float | None = 1.0,
-    s_full: float = 1.0,
     kp: float = 400.0,
     kd: float = 40.0,
 ) -> TrackResult:
     """Simulate a unit point mass tracking the GCF reference while the actuator's work
-    spends the latent action `s`, the energy budget (the safe stop of paper Table 5).
+    spends an energy budget; with `safe=True` the reference obeys the safe Hamiltonian
+    H_C and stops when the budget is spent (the safe stop of paper Table 5).
 
     The simplest honest version of the paper's loaded robot, in normalised units:
 
     1. **Reference.** The model's latent flow from `z_0 = mean_n phi_n(x0)`, one
-       `latent_step` of `dt` per sample, decoded with the ensemble mean: `q_ref(t)`.
+       `latent_step` per sample, decoded with the ensemble mean: `q_ref(t)`.
     2. **Plant.** A unit mass `q̈ = f + f_load` follows it with the PD force
        `f = kp (q_ref - q) + kd (q̇_ref - q̇)` (`q̇_ref` by finite differences). The load
        resists motion: `f_load = -load · q̇ - drag · q̇/|q̇|` (viscous and constant drag).
        Semi-implicit Euler with step `dt`.
     3. **Energy budget.** The actuator's positive work `W⁺ = Σ max(f · Δq, 0)` (energy it
-       spends; braking is not recovered) feeds back into the reference: after every step
-       the latent action is set to the budget left, `s = s_full · max(1 - W⁺ / budget, 0)`.
-       This replaces the latent flow's own `ṡ`: `s` is the energy budget, nothing else.
+       spends; braking is not recovered) leaves the fraction `b = max(1 - W⁺/budget, 0)`.
+    4. **Safe latent.** `H_C = (½|p|² + ½|q|² + s) s² = s² H_B`: the damped Hamiltonian
+       with the conformal factor `s²`, whose flow halts where the budget `s` is spent. A
+       trained contactomorphism decodes the latent `s` into positions, so rewriting it
+       with the budget would move the reference. The budget therefore gets its own
+       coordinate `b`, driven by the plant: the reference follows `b² H` for the model's
+       latent `H`. With `b` outside the contact manifold, the contact vector field of
+       `b² H` is `b²` times that of `H`: the reference runs along the trained latent
+       orbit, slows as the budget runs low, and stops where it is spent. With
+       `safe=False` (H_B) it runs to the goal whatever it costs.
 
-    With `latent = safe` (`H_C = (½|p|² + ½|q|² + s) s²`) the latent vector field is
-    `s²`-weighted and vanishes entirely at `s = 0`: the reference slows as the budget
-    runs low and stops where it is spent. With `latent = damped` (`H_B`), `q` and `p` do
-    not depend on `s`: the reference runs to the goal whatever it costs. Under load the
-    actuator does more work per unit of path, so H_B completes the task with more work and
-    H_C stops early once `budget` is spent. Unloaded, a budget above the task's cost lets
-    both finish. `budget=None` leaves the latent `s` to its own flow (no feedback).
+    Under load the actuator does more work per unit of path, so H_B completes the task with
+    more work and H_C stops early once `budget` is spent. Unloaded, a budget above the
+    task's cost lets both finish.
 
     **Arguments:**
 
-    - `model`: a `GCF` (its `latent` decides the behaviour; see `with_latent`).
+    - `model`: a `GCF`; its latent flow is the reference.
     - `x0`: start `(2d+1,)`, normalised units; the reference starts at its encoding.
     - `steps`, `dt`: number and size (normalised time) of simulation steps.
+    - `safe`: weight the latent flow by `b²` (H_C), or not (H_B).
     - `load`, `drag`: viscous and constant resisting loads (`>= 0`).
-    - `budget`: the actuator's positive work (normalised units) that the budget allows.
-    - `s_full`: the latent action at full budget.
+    - `budget`: the actuator's positive work (normalised units) that the budget allows;
+      `None` for no budget (`b = 1` throughout).
     - `kp`, `kd`: PD gains.
 
     **Returns:** a `TrackResult`; `.work()` is the actuator's work (`gcf.metrics.work`).
 
     ```python
-    safe = gcf.control.with_latent(model, gcf.hamiltonians.safe)
-    loaded = gcf.control.track(safe, x0, 400, load=5.0, budget=0.5)
+    loaded = gcf.control.track(model, x0, 400, safe=True, drag=0.5, budget=0.5)
     loaded.work(), loaded.positions[-1]
     ```
     """
     _check_model(model)
     _check_steps(steps)
-    for name, v in (("dt", dt), ("kp", kp), ("kd", kd), ("s_full", s_full)):
+    for name, v in (("dt", dt), ("kp", kp), ("kd", kd)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise ValueError(f"`{name}` must be a finite number > 0, got {v!r}.")
     for name, v in (("load", load), ("drag", drag)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise ValueError(f"`{name}` must be a finite number >= 0, got {v!r}.")
-    if budget is not None and not (isinstance(budget, (int, float)) and budget > 0):
-        raise ValueError(f"`budget` must be a number > 0 or None, got {budget!r}.")
+    if budget is not None and not (isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0):
+        raise ValueError(f"`budget` must be a finite number > 0 or None, got {budget!r}.")
+    if not isinstance(safe, bool):
+        raise ValueError(f"`safe` must be a bool, got {safe!r}.")
+    if safe and budget is None:
+        raise ValueError("`safe=True` needs a `budget` (a number > 0), got None.")
     x0 = _check_vector(x0, "x0", 2 * model.d + 1)
     z0 = _encode_mean(model, x0)
-    if budget is not None:
-        zq, zp, _ = split(z0)
-        z0 = merge(zq, zp, jnp.asarray(s_full, z0.dtype))
     # Loads, gains and budget are traced: a sweep over them shares one compilation.
     arr = lambda v: jnp.asarray(v, z0.dtype)
-    qs, vs, fs, refs, zs, spent = _track_jit(
+    qs, vs, fs, refs, zs, bs, spent = _track_jit(
         model, z0, steps, float(dt), arr(load), arr(drag),
-        None if budget is None else arr(budget), arr(s_full), arr(kp), arr(kd),
+        None if budget is None else arr(budget), safe, arr(kp), arr(kd),
     )
     times = dt * jnp.arange(steps + 1, dtype=qs.dtype)
-    return TrackResult(times, qs, vs, fs, refs, zs, spent)
+    return TrackResult(times, qs, vs, fs, refs, zs, bs, spent)

@@ -137,13 +137,12 @@ def test_generalisation_reports_ratios(model, data, config):
 
 
 def test_safe_stop_under_load():
-    # Near-identity maps: the reference is the latent flow itself (see `track`'s docstring).
-    damped = gcf.GCF(2, key=jr.key(0), ensemble=2, num_flows=2, features=16, init_scale=1e-3)
-    safe = gcf.control.with_latent(damped, gcf.hamiltonians.safe)
+    # Near-identity maps: the reference is the latent flow itself.
+    model = gcf.GCF(2, key=jr.key(0), ensemble=2, num_flows=2, features=16, init_scale=1e-3)
     x0 = jnp.array([-0.45, 0.35, 0.0, 0.0, 0.0])
     runs = {
-        (name, drag): gcf.control.track(m, x0, 1500, drag=drag, budget=0.15)
-        for name, m in [("B", damped), ("C", safe)]
+        (name, drag): gcf.control.track(model, x0, 1500, safe=safe, drag=drag, budget=0.15)
+        for name, safe in [("B", False), ("C", True)]
         for drag in (0.0, 0.5)
     }
     end = {k: float(jnp.linalg.norm(r.positions[-1])) for k, r in runs.items()}
@@ -155,6 +154,23 @@ def test_safe_stop_under_load():
     assert work[("B", 0.5)] > work[("B", 0.0)] + 0.2
     assert end[("C", 0.5)] > 0.3 * start  # loaded H_C stops early
     assert work[("C", 0.5)] < work[("B", 0.5)]
+    # H_B overdraws its budget; H_C's reference slows as b² and comes to rest as it runs out.
+    loaded = runs[("C", 0.5)]
+    assert float(runs[("B", 0.5)].budget[-1]) == 0.0 and float(loaded.budget[-1]) < 0.2
+    moved = lambda a, b: float(jnp.linalg.norm(loaded.reference[b] - loaded.reference[a]))
+    assert moved(-100, -1) < 0.02 * moved(0, 99)
+
+
+def test_safe_stop_keeps_the_trained_orbit(model):
+    # The budget lives outside the latent state: with the budget unspent, H_C's reference
+    # visits H_B's latent orbit, only later; the decoded reference never jumps.
+    x0 = jnp.array([0.3, -0.2, 0.0, 0.0, 0.0])
+    b = gcf.control.track(model, x0, 60, budget=None)
+    c = gcf.control.track(model, x0, 60, safe=True, budget=1e3)
+    assert np.allclose(b.reference[0], c.reference[0])
+    assert float(jnp.max(jnp.abs(c.reference - b.reference))) < 0.05 * float(
+        jnp.max(jnp.abs(b.reference - b.reference[0]))
+    ) + 1e-6
 
 
 @pytest.mark.parametrize(
@@ -191,3 +207,5 @@ def test_bad_input(model, data, config):
         gcf.control.rollout(model, jnp.zeros(5), 5, config=config, obstacle=bad)
     with pytest.raises(ValueError, match="budget"):
         gcf.control.track(model, jnp.zeros(5), 5, budget=-1.0)
+    with pytest.raises(ValueError, match="budget"):
+        gcf.control.track(model, jnp.zeros(5), 5, safe=True, budget=None)

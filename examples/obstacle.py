@@ -14,12 +14,11 @@ on LASA Leaf_2; writes `DIR/obstacle.png` (default `docs/figures/`) and prints t
 distance to the obstacle's centre, its radius and where the rollouts end (goal `*`; the
 model's attractor, its decoded latent origin, `x`).
 
-The figure in `docs/figures/obstacle.png` comes from a model with the paper's latent damping,
-whose rollouts settle at the goal without overshooting it (the demo's lighter damping fits
-the demonstrations better but overshoots the goal when a rollout runs longer than they do):
+The figure in `docs/figures/obstacle.png` comes from the model that the fit benchmark trains
+(the demo configuration for ten minutes):
 
-    gcf train --dataset lasa:Leaf_2 --epochs 600 --latent-damping 1 --out /tmp/leaf2_d1
-    python examples/obstacle.py --model /tmp/leaf2_d1
+    python benchmarks/lasa_fit.py --save /tmp/leaf2_run
+    python examples/obstacle.py --model /tmp/leaf2_run
 """
 
 import argparse

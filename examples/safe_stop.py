@@ -10,7 +10,9 @@ short of the goal.
 With `--model DIR` the reference is a trained ensemble (a `gcf train` run on LASA Leaf_2,
 trained there if absent) started at the first demonstration's start, and the goal is where
 the demonstrations end. Without it (and with `--quick`) the maps are near-identity (an
-untrained ensemble with tiny weights) and the reference is the latent flow itself.
+untrained ensemble with tiny weights) and the reference is the latent flow itself. The
+figure in `docs/figures/` comes from `--model /tmp/leaf2_run` after
+`python benchmarks/lasa_fit.py --save /tmp/leaf2_run`.
 
     python examples/safe_stop.py [--model DIR] [--out DIR] [--quick] [--drag D] [--budget W]
 
@@ -43,7 +45,7 @@ def main(argv=None):
     parser.add_argument("--drag", type=float, default=1.0, help="the load: constant drag")
     parser.add_argument(
         "--budget", type=float, default=None,
-        help="actuator work allowed (default: 3 times the unloaded task's positive work)",
+        help="actuator work allowed (default: halfway between the task's positive work unloaded and loaded)",
     )
     args = parser.parse_args(argv)
 
@@ -67,9 +69,10 @@ def main(argv=None):
     start = float(jnp.linalg.norm(x0[:2] - goal))
     budget = args.budget
     if budget is None:
-        # Enough for the unloaded task with a margin; not enough to drag the load along.
-        free = gcf.control.track(model, x0, steps, budget=None)
-        budget = 3.0 * float(free.spent[-1])
+        # Halfway between what the task costs unloaded and loaded: enough for the first,
+        # not for the second.
+        cost = [float(gcf.control.track(model, x0, steps, drag=d, budget=None).spent[-1]) for d in (0.0, args.drag)]
+        budget = 0.5 * (cost[0] + cost[1])
     print(f"budget {budget:.4f} (normalised work)")
     runs = {}
     print(f"{'latent':14s} {'load':>6s} {'work':>8s} {'W+':>8s} {'final |q|':>10s}  (start |q| {start:.3f})")

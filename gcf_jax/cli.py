@@ -61,11 +61,11 @@ DEMO_HORIZON_EPOCHS = 0
 # Position errors weigh most: demonstrations pass the same place at different speeds, and
 # with eq. 10's equal weights the momentum error dominates and DTWD worsens as the loss falls.
 DEMO_WEIGHTS = dict(w_p=0.01, w_s=0.1, w_goal=0.1)
-# A lighter latent damping (ratio ¼ instead of H_B's ½) contracts neighbouring
-# demonstrations less, so the reproductions keep their spread.
+# The paper's H_B on a doubled clock: a demonstration then lasts long enough for the latent
+# state to near its attractor, so rollouts that run past the data settle at the goal.
 DEMO_MODEL = dict(
-    ensemble=5, num_flows=12, features=200, shared_features=True, latent_rate=1.0,
-    latent_damping=0.5,
+    ensemble=5, num_flows=12, features=200, shared_features=True, latent_rate=2.0,
+    latent_damping=1.0,
 )
 
 
@@ -170,11 +170,11 @@ def cmd_train(args):
         w_goal=args.w_goal,
         chunk=50,
     )
-    model_kwargs = {} if args.flows is None else {"num_flows": args.flows}
-    if args.features is not None:
-        model_kwargs["features"] = args.features
-    if args.latent_damping is not None:
-        model_kwargs["latent_damping"] = args.latent_damping
+    given = dict(
+        num_flows=args.flows, features=args.features,
+        latent_damping=args.latent_damping, latent_rate=args.latent_rate,
+    )
+    model_kwargs = {k: v for k, v in given.items() if v is not None}
     _, _, history, seconds = _train(
         args.dataset,
         args.out,
@@ -316,6 +316,7 @@ def main(argv=None):
         help="attractor-at-goal weight (0 for data that do not end at rest)",
     )
     p.add_argument("--latent-damping", type=float, default=None, help=f"default {DEMO_MODEL['latent_damping']}")
+    p.add_argument("--latent-rate", type=float, default=None, help=f"default {DEMO_MODEL['latent_rate']}")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--root", default=None, help="DigiLeTs directory (or GCF_DIGILETS_DIR)")
     p.set_defaults(func=cmd_train)

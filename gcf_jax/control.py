@@ -14,8 +14,9 @@ normalised time). Results carry the normaliser to give positions back in the use
 - `Obstacle`: a smooth Gaussian-kernel density of encoded obstacle states (eq. 19).
 - `generalisation(model, dataset, ...)`: convergence ratios of controlled rollouts from a
   grid of starts (paper Table 6).
-- `track(model, x0, steps, ...)`: the safe-stop experiment (paper Table 5) in simulation: a
-  point mass tracks the GCF reference; the actuator's work spends the latent action `s`.
+- `track(model, x0, steps, safe=..., ...)`: the safe-stop experiment (paper Table 5) in
+  simulation: a point mass tracks the GCF reference; the actuator's work spends an energy
+  budget, and with `safe=True` the reference follows `H_C` and stops when it is spent.
 
 **The cost.** Per step `t` of the horizon,
 

@@ -1,7 +1,8 @@
 """DTWD on LASA Leaf_2 against wall-clock training time, until convergence.
 
     python benchmarks/lasa_fit.py [--epochs 1200] [--every 50] [--minutes 10]
-        [--ensemble 5] [--save DIR] [--out benchmarks/results/lasa_fit.json]
+        [--ensemble 5] [--latent-damping 1] [--latent-rate 2] [--save DIR]
+        [--out benchmarks/results/lasa_fit.json]
 
 Trains the `gcf demo` configuration (N = 5, K = 12, n_f = 200; the schedule in
 `gcf_jax.cli.demo_config`) on Leaf_2 (7 demonstrations, ×4 downsampling) and, every
@@ -35,6 +36,8 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--epochs", type=int, default=1200)
     parser.add_argument("--ensemble", type=int, default=DEMO_MODEL["ensemble"])
+    parser.add_argument("--latent-damping", type=float, default=DEMO_MODEL["latent_damping"])
+    parser.add_argument("--latent-rate", type=float, default=DEMO_MODEL["latent_rate"])
     parser.add_argument("--save", default=None, help="directory for the last model")
     parser.add_argument("--every", type=int, default=50)
     parser.add_argument("--minutes", type=float, default=10.0)
@@ -45,7 +48,10 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     dataset = gcf.cli.load_dataset(DEMO_DATASET)
-    model_kwargs = {**DEMO_MODEL, "ensemble": args.ensemble}
+    model_kwargs = {
+        **DEMO_MODEL, "ensemble": args.ensemble,
+        "latent_damping": args.latent_damping, "latent_rate": args.latent_rate,
+    }
     model = gcf.GCF(dataset.dim, key=jr.key(args.seed), **model_kwargs)
     config = demo_config(args.epochs, args.seed)
     config = type(config)(**{**config.__dict__, "chunk": args.every, "progress": True})

@@ -45,7 +45,7 @@ def main(argv=None):
     parser.add_argument("--drag", type=float, default=1.0, help="the load: constant drag")
     parser.add_argument(
         "--budget", type=float, default=None,
-        help="actuator work allowed (default: halfway between the task's positive work unloaded and loaded)",
+        help="actuator work allowed (default: halfway between the task's cost unloaded and loaded)",
     )
     args = parser.parse_args(argv)
 
@@ -71,8 +71,8 @@ def main(argv=None):
     if budget is None:
         # Halfway between what the task costs unloaded and loaded: enough for the first,
         # not for the second.
-        cost = [float(gcf.control.track(model, x0, steps, drag=d, budget=None).spent[-1]) for d in (0.0, args.drag)]
-        budget = 0.5 * (cost[0] + cost[1])
+        cost = lambda drag: float(gcf.control.track(model, x0, steps, drag=drag, budget=None).spent[-1])
+        budget = 0.5 * (cost(0.0) + cost(args.drag))
     print(f"budget {budget:.4f} (normalised work)")
     runs = {}
     print(f"{'latent':14s} {'load':>6s} {'work':>8s} {'W+':>8s} {'final |q|':>10s}  (start |q| {start:.3f})")

@@ -745,7 +745,8 @@ def _track_jit(model, z0, steps, dt, load, drag, budget, safe, kp, kd):
         q, v, z, q_ref, spent, b = carry
         # H_C = s² H_B with the budget in its own coordinate b: the flow of b² H is H's flow
         # with time slowed by b², so the reference stays on the trained latent orbit.
-        z_next = latent_step(model.latent, z, model.config.latent_rate * dt * (b**2 if safe else 1.0))
+        rate = model.config.latent_rate * (b**2 if safe else 1.0)
+        z_next = latent_step(model.latent, z, rate * dt)
         q_ref_next = ref(z_next)
         v_ref = (q_ref_next - q_ref) / dt
         f = kp * (q_ref_next - q) + kd * (v_ref - v)
@@ -764,7 +765,10 @@ def _track_jit(model, z0, steps, dt, load, drag, budget, safe, kp, kd):
     init = (q0, v0, z0, q0, jnp.zeros((), q0.dtype), one)
     _, (qs, vs, fs, refs, zs, spent, bs) = jax.lax.scan(body, init, None, length=steps)
     cat = lambda a, b: jnp.concatenate([a[None], b], axis=0)
-    return cat(q0, qs), cat(v0, vs), cat(fs[0], fs), cat(q0, refs), cat(z0, zs), cat(one, bs), cat(init[-2], spent)
+    return (
+        cat(q0, qs), cat(v0, vs), cat(fs[0], fs), cat(q0, refs), cat(z0, zs), cat(one, bs),
+        cat(init[-2], spent),
+    )
 
 
 def track(
@@ -834,7 +838,8 @@ def track(
     for name, v in (("load", load), ("drag", drag)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise ValueError(f"`{name}` must be a finite number >= 0, got {v!r}.")
-    if budget is not None and not (isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0):
+    finite = isinstance(budget, (int, float)) and math.isfinite(budget)
+    if budget is not None and not (finite and budget > 0):
         raise ValueError(f"`budget` must be a finite number > 0 or None, got {budget!r}.")
     if not isinstance(safe, bool):
         raise ValueError(f"`safe` must be a bool, got {safe!r}.")

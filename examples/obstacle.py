@@ -15,9 +15,9 @@ distance to the obstacle's centre, its radius and where the rollouts end (goal `
 model's attractor, its decoded latent origin, `x`).
 
 The figure in `docs/figures/obstacle.png` comes from the model that the fit benchmark trains
-(the demo configuration for ten minutes):
+(the demo configuration for 1400 epochs, ten minutes):
 
-    python benchmarks/lasa_fit.py --save /tmp/leaf2_run
+    python benchmarks/lasa_fit.py --epochs 1400 --save /tmp/leaf2_run
     python examples/obstacle.py --model /tmp/leaf2_run
 """
 

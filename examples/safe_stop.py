@@ -12,7 +12,7 @@ trained there if absent) started at the first demonstration's start, and the goa
 the demonstrations end. Without it (and with `--quick`) the maps are near-identity (an
 untrained ensemble with tiny weights) and the reference is the latent flow itself. The
 figure in `docs/figures/` comes from `--model /tmp/leaf2_run` after
-`python benchmarks/lasa_fit.py --save /tmp/leaf2_run`.
+`python benchmarks/lasa_fit.py --epochs 1400 --save /tmp/leaf2_run`.
 
     python examples/safe_stop.py [--model DIR] [--out DIR] [--quick] [--drag D] [--budget W]
 

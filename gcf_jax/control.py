@@ -739,13 +739,17 @@ def _track_jit(model, z0, steps, dt, load, drag, budget, safe, kp, kd):
     d = model.d
     ref = lambda z: jnp.mean(model.decode_normalised(z), axis=0)[:d]
     q0 = ref(z0)
-    one = jnp.ones((), q0.dtype)
+    zero = jnp.zeros((), q0.dtype)
+
+    def left(spent):
+        # The fraction of the budget left after spending `spent`.
+        return jnp.ones_like(spent) if budget is None else jnp.maximum(1.0 - spent / budget, 0.0)
 
     def body(carry, _):
-        q, v, z, q_ref, spent, b = carry
+        q, v, z, q_ref, spent = carry
         # H_C = s² H_B with the budget in its own coordinate b: the flow of b² H is H's flow
         # with time slowed by b², so the reference stays on the trained latent orbit.
-        rate = model.config.latent_rate * (b**2 if safe else 1.0)
+        rate = model.config.latent_rate * (left(spent) ** 2 if safe else 1.0)
         z_next = latent_step(model.latent, z, rate * dt)
         q_ref_next = ref(z_next)
         v_ref = (q_ref_next - q_ref) / dt
@@ -757,18 +761,15 @@ def _track_jit(model, z0, steps, dt, load, drag, budget, safe, kp, kd):
         v_new = v + dt * (f + resist)
         q_new = q + dt * v_new
         spent = spent + jnp.maximum(jnp.dot(f, q_new - q), 0.0)
-        b = one if budget is None else jnp.maximum(1.0 - spent / budget, 0.0)
-        out = (q_new, v_new, f, q_ref_next, z_next, spent, b)
-        return (q_new, v_new, z_next, q_ref_next, spent, b), out
+        out = (q_new, v_new, f, q_ref_next, z_next, spent)
+        return (q_new, v_new, z_next, q_ref_next, spent), out
 
     v0 = jnp.zeros((d,), q0.dtype)
-    init = (q0, v0, z0, q0, jnp.zeros((), q0.dtype), one)
-    _, (qs, vs, fs, refs, zs, spent, bs) = jax.lax.scan(body, init, None, length=steps)
+    init = (q0, v0, z0, q0, zero)
+    _, (qs, vs, fs, refs, zs, spent) = jax.lax.scan(body, init, None, length=steps)
     cat = lambda a, b: jnp.concatenate([a[None], b], axis=0)
-    return (
-        cat(q0, qs), cat(v0, vs), cat(fs[0], fs), cat(q0, refs), cat(z0, zs), cat(one, bs),
-        cat(init[-2], spent),
-    )
+    spent = cat(zero, spent)
+    return cat(q0, qs), cat(v0, vs), cat(fs[0], fs), cat(q0, refs), cat(z0, zs), left(spent), spent
 
 
 def track(

@@ -1,7 +1,7 @@
 """DTWD on LASA Leaf_2 against wall-clock training time, until convergence.
 
     python benchmarks/lasa_fit.py [--epochs 1200] [--every 50] [--minutes 10]
-        [--ensemble 5] [--latent-damping 1] [--latent-rate 2] [--save DIR]
+        [--ensemble 5] [--decoders all] [--latent-damping 1] [--latent-rate 2] [--save DIR]
         [--out benchmarks/results/lasa_fit.json]
 
 Trains the `gcf demo` configuration (N = 5, K = 12, n_f = 200; the schedule in
@@ -23,7 +23,7 @@ import jax.random as jr
 
 import gcf_jax as gcf
 from gcf_jax._evaluate import evaluate
-from gcf_jax.cli import DEMO_DATASET, DEMO_MODEL, demo_config
+from gcf_jax.cli import DEMO_DATASET, DEMO_DECODERS, DEMO_MODEL, demo_config
 
 EF_DTWD_MM = 203.0
 
@@ -38,6 +38,7 @@ def main(argv=None):
     parser.add_argument("--ensemble", type=int, default=DEMO_MODEL["ensemble"])
     parser.add_argument("--latent-damping", type=float, default=DEMO_MODEL["latent_damping"])
     parser.add_argument("--latent-rate", type=float, default=DEMO_MODEL["latent_rate"])
+    parser.add_argument("--decoders", choices=("drawn", "all", "own"), default=DEMO_DECODERS)
     parser.add_argument("--save", default=None, help="directory for the last model")
     parser.add_argument("--every", type=int, default=50)
     parser.add_argument("--minutes", type=float, default=10.0)
@@ -54,7 +55,8 @@ def main(argv=None):
     }
     model = gcf.GCF(dataset.dim, key=jr.key(args.seed), **model_kwargs)
     config = demo_config(args.epochs, args.seed)
-    config = type(config)(**{**config.__dict__, "chunk": args.every, "progress": True})
+    config = type(config)(**{**config.__dict__, "chunk": args.every, "progress": True,
+                                 "decoders": args.decoders})
     curve, spent, last = [], {"eval": 0.0}, {}
 
     def record(m, history):

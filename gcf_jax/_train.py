@@ -46,8 +46,16 @@ class TrainConfig:
       only sees the finite demonstrations, which end before the latent state reaches its
       attractor, so rollouts that run longer can settle beside the goal. Only meaningful
       for a latent with an attractor at 0 (`damped`, `Damped`).
-    - `mix_decoders`: Algorithm 2 (each member's latent trajectory is decoded by a member
-      drawn with replacement each step); `False` decodes with the member itself.
+    - `decoders`: how the members of an ensemble are trained together.
+      `"drawn"` is Algorithm 2: each member's latent trajectory, from its own encoding, is
+      decoded by a member drawn with replacement each epoch. `"all"`: the latent flow runs
+      once per demonstration from the mean of the members' encodings and every member
+      decodes it, the path `GCF.predict` takes; the mean over members of their squared
+      errors is the prediction's squared error plus the members' variance about it, so the
+      loss ties the members together on the data and leaves them free off it (it learns
+      Leaf_2 several times faster than `"drawn"`, see docs/guide.md). `"own"`: each member
+      decodes its own trajectory (N independent copies of Algorithm 1; no shared latent
+      space). All three are Algorithm 1 when N = 1.
     - `horizon`, `horizon_final`, `horizon_epochs`: multiple shooting. The latent rollout
       restarts from the encoded data every `horizon` steps at first; the horizon grows
       geometrically to `horizon_final` (default: the whole trajectory) over the first
@@ -71,7 +79,7 @@ class TrainConfig:
     w_p: float = 1.0
     w_s: float = 1.0
     w_goal: float = 0.0
-    mix_decoders: bool = True
+    decoders: str = "drawn"
     horizon: int | None = None
     horizon_final: int | None = None
     horizon_epochs: int = 0
@@ -92,6 +100,10 @@ class TrainConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0):
                 raise ValueError(f"`{name}` must be a number >= 0, got {v!r}.")
+        if self.decoders not in ("drawn", "all", "own"):
+            raise ValueError(
+                f"`decoders` must be 'drawn', 'all' or 'own', got {self.decoders!r}."
+            )
         if self.horizon is not None and (not isinstance(self.horizon, int) or self.horizon < 1):
             raise ValueError(f"`horizon` must be None or a positive int, got {self.horizon!r}.")
 
@@ -179,30 +191,45 @@ def _shooting(H, rate, zbar, dts, horizon):
     return jnp.concatenate([zbar[:1], zs], axis=0)
 
 
-def _member_loss(encoder, decoder, H, rate, batch: Batch, horizon, w_x, w_z, parts):
-    """Eq. 10 for one encoder/decoder pair, mean over the unmasked states of the batch.
+def _encode(encoder, batch: Batch, first: bool) -> Float[Array, "B T D"]:
+    # The maps run on all states as one flat batch: nested vmaps over (B, T) give XLA's CPU
+    # backend a layout about twice as slow. `first`: only the initial states (`T = 1`).
+    states = batch.states[:, :1] if first else batch.states
+    B, T, D = states.shape
+    return jax.vmap(encoder._forward)(states.reshape(B * T, D)).reshape(B, T, D)
+
+
+def _decode(decoder, zs: Float[Array, "B T D"]) -> Float[Array, "B T D"]:
+    B, T, D = zs.shape
+    return jax.vmap(decoder._inverse)(zs.reshape(B * T, D)).reshape(B, T, D)
+
+
+def _latent(H, rate, zbar, batch: Batch, horizon) -> Float[Array, "B T D"]:
+    if horizon is None:
+        roll = lambda z0, dt: latent_rollout(H, z0, dt, rate=rate)
+        return jax.vmap(roll)(zbar[:, 0], batch.dts)
+    return jax.vmap(lambda zb, dt: _shooting(H, rate, zb, dt, horizon))(zbar, batch.dts)
+
+
+def _error(xhat, zs, zbar, batch: Batch, w_x, w_z, parts) -> Float[Array, ""]:
+    """Eq. 10 for one decoded trajectory set, mean over the unmasked states of the batch.
     `parts = (w_q, w_p, w_s)` weighs the components of the ambient error."""
-    B, T, D = batch.states.shape
-    d = (D - 1) // 2
+    d = (batch.states.shape[-1] - 1) // 2
     w_q, w_p, w_s = parts
     weights = jnp.concatenate(
         [jnp.full((d,), w_q), jnp.full((d,), w_p), jnp.full((1,), w_s)]
     ).astype(batch.states.dtype)
-    # The maps run on all states as one flat batch: nested vmaps over (B, T) give XLA's CPU
-    # backend a layout about twice as slow.
-    zbar = jax.vmap(encoder._forward)(batch.states.reshape(B * T, D)).reshape(B, T, D)
-    zs = jax.vmap(lambda zb, dt: _shooting(H, rate, zb, dt, horizon))(zbar, batch.dts)
-    xhat = jax.vmap(decoder._inverse)(zs.reshape(B * T, D)).reshape(B, T, D)
     err = w_x * jnp.sum(weights * (xhat - batch.states) ** 2, axis=-1)
-    err = err + w_z * jnp.sum((zs - zbar) ** 2, axis=-1)
+    if w_z:
+        err = err + w_z * jnp.sum((zs - zbar) ** 2, axis=-1)
     return jnp.sum(jnp.where(batch.mask, err, 0.0)) / jnp.sum(batch.mask)
 
 
 def gcf_loss(
     model: GCF,
     batch: Batch,
-    decoders: Array,
-    horizon: Array,
+    decoders: Array | None,
+    horizon: Array | None,
     *,
     w_x: float = 1.0,
     w_z: float = 0.01,
@@ -211,22 +238,37 @@ def gcf_loss(
 ) -> Float[Array, ""]:
     """The loss of paper eq. 10, mean over time steps, trajectories and members.
 
-    Member `n` encodes the data and runs the latent flow; member `decoders[n]` decodes it
-    (Algorithm 2; `decoders = arange(N)` is N independent copies of Algorithm 1). The
-    latent rollout restarts from the encoded data every `horizon` steps (multiple shooting;
-    a horizon at least the trajectory length is the plain eq. 10). `parts` weighs the
-    position, momentum and action errors of the ambient term (`TrainConfig.w_q/w_p/w_s`);
-    `w_goal` weighs the attractor term (`TrainConfig.w_goal`).
+    With `decoders` an index array `(N,)`, member `n` encodes the data and runs the latent
+    flow and member `decoders[n]` decodes it (Algorithm 2; `arange(N)` is N independent
+    copies of Algorithm 1). With `decoders=None`, the latent flow runs once per trajectory
+    from the mean of the members' encodings and every member decodes it: the path that
+    `GCF.predict` takes (`TrainConfig.decoders="all"`). The latent rollout restarts from the
+    encoded data every `horizon` steps (multiple shooting; `None` or a horizon at least the
+    trajectory length is the plain eq. 10). With `horizon=None` and `w_z=0` only the initial
+    states are encoded: nothing else needs them. `parts` weighs the position, momentum and action errors of
+    the ambient term (`TrainConfig.w_q/w_p/w_s`); `w_goal` weighs the attractor term
+    (`TrainConfig.w_goal`).
     """
     params, static = eqx.partition(model.maps, eqx.is_array)
-    dec_params = jax.tree.map(lambda a: a[decoders], params)
     H, rate = model.latent, model.config.latent_rate
+    maps = lambda p: eqx.combine(p, static)
+    error = lambda xhat, zs, zbar: _error(xhat, zs, zbar, batch, w_x, w_z, parts)
+    first = horizon is None and not w_z
 
-    def member_loss(enc_p, dec_p):
-        enc, dec = eqx.combine(enc_p, static), eqx.combine(dec_p, static)
-        return _member_loss(enc, dec, H, rate, batch, horizon, w_x, w_z, parts)
+    if decoders is None:
+        zbar = jax.vmap(lambda p: _encode(maps(p), batch, first))(params)
+        zs = _latent(H, rate, jnp.mean(zbar, axis=0), batch, horizon)
+        losses = jax.vmap(lambda p, zb: error(_decode(maps(p), zs), zs, zb))(params, zbar)
+    else:
 
-    loss = jnp.mean(jax.vmap(member_loss)(params, dec_params))
+        def member_loss(enc_p, dec_p):
+            zbar = _encode(maps(enc_p), batch, first)
+            zs = _latent(H, rate, zbar, batch, horizon)
+            return error(_decode(maps(dec_p), zs), zs, zbar)
+
+        dec_params = jax.tree.map(lambda a: a[decoders], params)
+        losses = jax.vmap(member_loss)(params, dec_params)
+    loss = jnp.mean(losses)
     if w_goal:
         loss = loss + w_goal * _goal_loss(model, batch)
     return loss
@@ -260,11 +302,15 @@ class _StepSpec:
     w_p: float
     w_s: float
     w_goal: float
-    mix_decoders: bool
+    decoders: str
+    shooting: bool
 
     @classmethod
     def of(cls, config: TrainConfig) -> _StepSpec:
-        return cls(**{f.name: getattr(config, f.name) for f in dataclasses.fields(cls)})
+        fields = [f.name for f in dataclasses.fields(cls) if f.name != "shooting"]
+        kwargs = {name: getattr(config, name) for name in fields}
+        return cls(**kwargs, shooting=config.horizon is not None)
+
 
 
 def make_optimizer(config: TrainConfig) -> optax.GradientTransformationExtraArgs:
@@ -305,16 +351,17 @@ def _run_chunk(state: TrainState, static, batch, horizons, epochs, config: _Step
     def loss_fn(params, decoders, horizon):
         model = eqx.combine(params, static)
         return gcf_loss(
-            model, batch, decoders, horizon, w_x=config.w_x, w_z=config.w_z,
+            model, batch, decoders, horizon if config.shooting else None, w_x=config.w_x, w_z=config.w_z,
             parts=(config.w_q, config.w_p, config.w_s), w_goal=config.w_goal,
         )
 
     def epoch(state: TrainState, horizon):
         key, sub = jr.split(state.key)
         N = static.config.ensemble
-        decoders = (
-            jr.randint(sub, (N,), 0, N) if config.mix_decoders else jnp.arange(N)
-        )
+        if config.decoders == "drawn":
+            decoders = jr.randint(sub, (N,), 0, N)
+        else:
+            decoders = jnp.arange(N) if config.decoders == "own" else None
         loss, grads = eqx.filter_value_and_grad(loss_fn)(state.params, decoders, horizon)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params, value=loss)
         params = eqx.apply_updates(state.params, updates)

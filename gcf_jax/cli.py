@@ -48,6 +48,7 @@ def demo_config(epochs: int | None = None, seed: int = 0):
         horizon_epochs=DEMO_HORIZON_EPOCHS,
         chunk=25,
         seed=seed,
+        decoders=DEMO_DECODERS,
         **DEMO_WEIGHTS,
     )
 
@@ -60,7 +61,10 @@ DEMO_HORIZON = None
 DEMO_HORIZON_EPOCHS = 0
 # Position errors weigh most: demonstrations pass the same place at different speeds, and
 # with eq. 10's equal weights the momentum error dominates and DTWD worsens as the loss falls.
-DEMO_WEIGHTS = dict(w_p=0.01, w_s=0.1, w_goal=0.1)
+DEMO_WEIGHTS = dict(w_z=0.0, w_p=0.01, w_s=0.1, w_goal=0.1)
+# Every member decodes the latent trajectory from the mean encoding, as `predict` does
+# (`TrainConfig.decoders`): on Leaf_2 it learns far faster than Algorithm 2's drawn decoders.
+DEMO_DECODERS = "all"
 # The paper's H_B on a doubled clock: a demonstration then lasts long enough for the latent
 # state to near its attractor, so rollouts that run past the data settle at the goal.
 DEMO_MODEL = dict(
@@ -166,8 +170,10 @@ def cmd_train(args):
         lr=args.lr,
         horizon=args.horizon,
         horizon_epochs=args.horizon_epochs,
+        w_z=args.w_z,
         w_p=args.w_p,
         w_goal=args.w_goal,
+        decoders=args.decoders,
         chunk=50,
     )
     given = dict(
@@ -310,10 +316,15 @@ def main(argv=None):
     p.add_argument("--lr", type=float, default=DEMO_LR)
     p.add_argument("--horizon", type=int, default=DEMO_HORIZON)
     p.add_argument("--horizon-epochs", type=int, default=DEMO_HORIZON_EPOCHS)
+    p.add_argument("--w-z", type=float, default=DEMO_WEIGHTS["w_z"], help="latent weight in eq. 10")
     p.add_argument("--w-p", type=float, default=DEMO_WEIGHTS["w_p"], help="momentum weight in eq. 10")
     p.add_argument(
         "--w-goal", type=float, default=DEMO_WEIGHTS["w_goal"],
         help="attractor-at-goal weight (0 for data that do not end at rest)",
+    )
+    p.add_argument(
+        "--decoders", choices=("drawn", "all", "own"), default=DEMO_DECODERS,
+        help=f"ensemble training (TrainConfig.decoders; default {DEMO_DECODERS})",
     )
     p.add_argument("--latent-damping", type=float, default=None, help=f"default {DEMO_MODEL['latent_damping']}")
     p.add_argument("--latent-rate", type=float, default=None, help=f"default {DEMO_MODEL['latent_rate']}")

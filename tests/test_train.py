@@ -102,6 +102,43 @@ def test_part_weights_and_goal_term(data):
     assert float(after) < 0.5 * float(_train._goal_loss(model, batch))
 
 
+def test_all_decoders_follow_the_prediction(data):
+    """`decoders=None` is the error of `predict`'s path: with every member decoding the latent
+    trajectory from the mean encoding, the mean of the members' squared errors is the
+    prediction's squared error plus the members' variance about it."""
+    model = gcf.GCF(2, key=jr.key(5), **TOY)
+    batch = gcf.make_batch(data.states, data.times)
+    horizon = jnp.asarray(batch.states.shape[1])
+    loss = float(gcf.gcf_loss(model, batch, None, horizon, w_z=0.0))
+    terms = []
+    for x, t in zip(data.states, data.times):
+        x, t = jnp.asarray(x), jnp.asarray(t)
+        mean = model.predict_normalised(x[0], t)
+        z0 = jnp.mean(model.encode_normalised(x[0]), axis=0)
+        members = jax.vmap(model.decode_normalised)(model.latent_trajectory(z0, t))
+        spread = jnp.sum(jnp.var(members, axis=1), axis=-1)
+        terms.append(jnp.sum((mean - x) ** 2, axis=-1) + spread)
+    assert np.isclose(loss, float(jnp.mean(jnp.concatenate(terms))), rtol=1e-4)
+    # Drawn decoders use each member's own encoding: a different loss for different members.
+    drawn = float(gcf.gcf_loss(model, batch, jnp.asarray([1, 0]), horizon, w_z=0.0))
+    assert not np.isclose(drawn, loss, rtol=1e-3)
+    # With one member all three ways are Algorithm 1.
+    one = gcf.GCF(2, key=jr.key(5), **{**TOY, "ensemble": 1})
+    a = gcf.gcf_loss(one, batch, None, horizon)
+    b = gcf.gcf_loss(one, batch, jnp.arange(1), horizon)
+    assert np.isclose(float(a), float(b), rtol=1e-6)
+
+
+def test_fit_with_all_decoders(data):
+    model = gcf.GCF(2, key=jr.key(6), **TOY)
+    config = gcf.TrainConfig(epochs=60, chunk=30, lr=1e-2, decoders="all", progress=False)
+    _, history = gcf.fit(model, data, config)
+    loss = np.asarray(history["loss"])
+    assert np.all(np.isfinite(loss)) and loss[-5:].mean() < 0.5 * loss[:5].mean()
+    with pytest.raises(ValueError, match="decoders"):
+        gcf.TrainConfig(decoders="mixed")
+
+
 def test_exact_epoch_count_with_partial_chunk(data):
     model = gcf.GCF(2, key=jr.key(1), **TOY)
     _, history = gcf.fit(model, data, gcf.TrainConfig(epochs=30, chunk=20, progress=False))

@@ -1,17 +1,19 @@
 """DTWD on LASA Leaf_2 against wall-clock training time, until convergence.
 
-    python benchmarks/lasa_fit.py [--epochs 1200] [--every 50] [--minutes 10]
-        [--ensemble 5] [--decoders all] [--latent-damping 1] [--latent-rate 2] [--save DIR]
-        [--out benchmarks/results/lasa_fit.json]
+    python benchmarks/lasa_fit.py [--epochs 2000] [--every 50] [--minutes 10]
+        [--ensemble 5] [--[no-]shared-features] [--decoders all] [--w-z 0] [--latent-damping 1]
+        [--latent-rate 2] [--save DIR] [--out benchmarks/results/lasa_fit.json]
 
 Trains the `gcf demo` configuration (N = 5, K = 12, n_f = 200; the schedule in
 `gcf_jax.cli.demo_config`) on Leaf_2 (7 demonstrations, ×4 downsampling) and, every
-`--every` epochs, reproduces every demonstration from its first state and measures the DTWD
-to it in mm (mean over demonstrations; per point and normalised values beside it). The time
-axis is training time only: evaluation time is subtracted. Stops after `--epochs` or after
-`--minutes` of training; `--save DIR` writes the last model there as a `gcf train` run
-(the control benchmarks take it with `--model DIR`). Writes the JSON and `lasa_fit.png` beside it. Reference: the
-official Euclideanizing-Flows code reaches 203 mm on the same preprocessing in ~11 minutes.
+`--every` epochs, reproduces every demonstration from its first state with the model that
+`gcf.fit` would return at that point (the lowest-loss parameters so far: the demo keeps
+the best) and measures the DTWD to it in mm (mean over demonstrations; per point and
+normalised values beside it). The time axis is training time only: evaluation time is
+subtracted. Stops after `--epochs` or after `--minutes` of training; `--save DIR` writes the
+final model there as a `gcf train` run (the control benchmarks take it with `--model DIR`).
+Writes the JSON and `lasa_fit.png` beside it. Reference: the official Euclideanizing-Flows
+code reaches 203 mm on the same preprocessing in ~11 minutes.
 """
 
 import argparse
@@ -23,7 +25,7 @@ import jax.random as jr
 
 import gcf_jax as gcf
 from gcf_jax._evaluate import evaluate
-from gcf_jax.cli import DEMO_DATASET, DEMO_DECODERS, DEMO_MODEL, demo_config
+from gcf_jax.cli import DEMO_DATASET, DEMO_DECODERS, DEMO_MODEL, DEMO_WEIGHTS, demo_config
 
 EF_DTWD_MM = 203.0
 
@@ -34,11 +36,16 @@ class _Stop(Exception):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--epochs", type=int, default=1200)
+    parser.add_argument("--epochs", type=int, default=2000)
     parser.add_argument("--ensemble", type=int, default=DEMO_MODEL["ensemble"])
     parser.add_argument("--latent-damping", type=float, default=DEMO_MODEL["latent_damping"])
     parser.add_argument("--latent-rate", type=float, default=DEMO_MODEL["latent_rate"])
+    parser.add_argument(
+        "--shared-features", action=argparse.BooleanOptionalAction,
+        default=DEMO_MODEL["shared_features"], help="V and F share random features",
+    )
     parser.add_argument("--decoders", choices=("drawn", "all", "own"), default=DEMO_DECODERS)
+    parser.add_argument("--w-z", type=float, default=DEMO_WEIGHTS["w_z"], help="latent weight")
     parser.add_argument("--save", default=None, help="directory for the last model")
     parser.add_argument("--every", type=int, default=50)
     parser.add_argument("--minutes", type=float, default=10.0)
@@ -50,13 +57,13 @@ def main(argv=None):
 
     dataset = gcf.cli.load_dataset(DEMO_DATASET)
     model_kwargs = {
-        **DEMO_MODEL, "ensemble": args.ensemble,
+        **DEMO_MODEL, "ensemble": args.ensemble, "shared_features": args.shared_features,
         "latent_damping": args.latent_damping, "latent_rate": args.latent_rate,
     }
     model = gcf.GCF(dataset.dim, key=jr.key(args.seed), **model_kwargs)
     config = demo_config(args.epochs, args.seed)
     config = type(config)(**{**config.__dict__, "chunk": args.every, "progress": True,
-                                 "decoders": args.decoders})
+                                 "decoders": args.decoders, "w_z": args.w_z})
     curve, spent, last = [], {"eval": 0.0}, {}
 
     def record(m, history):

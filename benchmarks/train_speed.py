@@ -13,9 +13,12 @@ demonstrations after ×4 downsampling), full batch, Algorithm 2. Times, in one r
   (N · 2 maps · states · K · 3 · n_f), fused into a sum so that memory traffic does not count.
 
 Each for `shared_features=False` (the paper's independent V and F networks) and `True`.
+Then `epoch` again with the training of `gcf demo` at the same sizes (`demo_training`:
+`decoders="all"`, `w_z=0`, so only the initial states are encoded; `gcf_jax.cli.demo_config`).
 """
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import platform
@@ -28,14 +31,23 @@ import jax.random as jr
 import gcf_jax as gcf
 from _timing import timeit
 from gcf_jax import _train
+from gcf_jax.cli import DEMO_MODEL, demo_config
+
+
+def _setup(dataset, model, config, chunk):
+    batch = gcf.make_batch(dataset.states, dataset.times)
+    config = dataclasses.replace(config, epochs=10**6, chunk=chunk, progress=False)
+    spec = _train._StepSpec.of(config)
+    state, static = _train._init_state(model, _train._optimizer(spec), config)
+    horizons = jnp.full((chunk,), batch.states.shape[1], jnp.int32)
+    epochs = jnp.asarray(10**6, jnp.int32)
+    run = lambda s: _train._run_chunk(s, static, batch, horizons, epochs, spec)
+    return batch, state, static, run
 
 
 def measure(dataset, *, shared, repeats, chunk):
     model = gcf.GCF(2, ensemble=5, shared_features=shared, key=jr.key(0))
-    batch = gcf.make_batch(dataset.states, dataset.times)
-    config = gcf.TrainConfig(epochs=10**6, chunk=chunk, progress=False)
-    spec = _train._StepSpec.of(config)
-    state, static = _train._init_state(model, _train._optimizer(spec), config)
+    batch, state, static, run = _setup(dataset, model, gcf.TrainConfig(), chunk)
     decoders = jnp.asarray([1, 3, 0, 4, 2])
     horizon = jnp.asarray(batch.states.shape[1])
 
@@ -44,14 +56,17 @@ def measure(dataset, *, shared, repeats, chunk):
 
     loss_jit = eqx.filter_jit(loss)
     grad_jit = eqx.filter_jit(eqx.filter_value_and_grad(loss))
-    horizons = jnp.full((chunk,), batch.states.shape[1], jnp.int32)
-    epochs = jnp.asarray(10**6, jnp.int32)
-    run = lambda s: _train._run_chunk(s, static, batch, horizons, epochs, spec)
     return {
         "loss_s": timeit(loss_jit, state.params, repeats=repeats),
         "loss_and_grad_s": timeit(grad_jit, state.params, repeats=repeats),
         "epoch_s": timeit(run, state, repeats=max(1, repeats // 2)) / chunk,
     }
+
+
+def measure_demo(dataset, *, shared, repeats, chunk):
+    model = gcf.GCF(2, key=jr.key(0), **{**DEMO_MODEL, "shared_features": shared})
+    _, state, _, run = _setup(dataset, model, demo_config(), chunk)
+    return {"epoch_s": timeit(run, state, repeats=max(1, repeats // 2)) / chunk}
 
 
 def main(argv=None):
@@ -87,6 +102,12 @@ def main(argv=None):
         r = measure(dataset, shared=shared, repeats=args.repeats, chunk=args.chunk)
         r["epoch_over_cos_floor"] = r["epoch_s"] / cos_floor
         result[key] = r
+    result["demo_training"] = {
+        ("shared_features" if shared else "independent_features"): measure_demo(
+            dataset, shared=shared, repeats=args.repeats, chunk=args.chunk
+        )
+        for shared in (False, True)
+    }
     print(f"{dataset.name}: {states} states, {cosines:.3g} cosines per epoch")
     print(f"cos floor (jnp.cos, fused): {cos_floor:.3f} s")
     for key in ("independent_features", "shared_features"):
@@ -95,6 +116,8 @@ def main(argv=None):
             f"{key:22s} loss {r['loss_s']:.3f} s   loss+grad {r['loss_and_grad_s']:.3f} s   "
             f"epoch {r['epoch_s']:.3f} s   ({r['epoch_over_cos_floor']:.2f}x cos floor)"
         )
+    for key, r in result["demo_training"].items():
+        print(f"demo training, {key:22s} epoch {r['epoch_s']:.3f} s")
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))

@@ -36,6 +36,9 @@ class TrainConfig:
     - `clip`: global-norm gradient clipping (paper: 0.1). `l2`: L2 penalty (paper: 1e-10).
     - `max_loss`: steps whose loss exceeds it, or is not finite, are skipped (paper: 1e3).
     - `w_x`, `w_z`: weights of the ambient and latent terms of eq. 10 (paper: 1, 0.01).
+      The latent term compares every encoded data state with the latent trajectory; with
+      `w_z=0` and `horizon=None` only the initial states are encoded, about half an epoch's
+      work.
     - `w_q`, `w_p`, `w_s`: relative weights of the position, momentum and action errors
       inside the ambient term (paper: 1, 1, 1). Demonstrations pass the same place at
       different speeds, so the momentum error can dominate eq. 10 and trade position
@@ -52,8 +55,8 @@ class TrainConfig:
       once per demonstration from the mean of the members' encodings and every member
       decodes it, the path `GCF.predict` takes; the mean over members of their squared
       errors is the prediction's squared error plus the members' variance about it, so the
-      loss ties the members together on the data and leaves them free off it (it learns
-      Leaf_2 several times faster than `"drawn"`, see docs/guide.md). `"own"`: each member
+      loss ties the members together on the data and leaves them free off it (on Leaf_2 it
+      learns about twice as fast per epoch as `"drawn"`, see docs/guide.md). `"own"`: each member
       decodes its own trajectory (N independent copies of Algorithm 1; no shared latent
       space). All three are Algorithm 1 when N = 1.
     - `horizon`, `horizon_final`, `horizon_epochs`: multiple shooting. The latent rollout
@@ -61,6 +64,10 @@ class TrainConfig:
       geometrically to `horizon_final` (default: the whole trajectory) over the first
       `horizon_epochs` epochs. `horizon=None` trains on whole trajectories from the start
       (the paper's setting). The horizon is a traced value: no recompilation.
+    - `keep_best`: `fit` returns (and its callback and checkpoints receive) the parameters
+      with the lowest loss seen so far, instead of the last ones. Full-batch training makes
+      the loss exact, and at large learning rates it jumps now and then; this keeps what
+      the run found (Keras's `restore_best_weights`).
     - `chunk`: epochs per compiled `lax.scan` call; between chunks the progress bar updates.
     - `seed`: randomness of the decoder draws.
     - `progress`: show a tqdm bar.
@@ -83,6 +90,7 @@ class TrainConfig:
     horizon: int | None = None
     horizon_final: int | None = None
     horizon_epochs: int = 0
+    keep_best: bool = False
     chunk: int = 50
     seed: int = 0
     progress: bool = True
@@ -337,6 +345,9 @@ class TrainState(eqx.Module):
     opt_state: tuple
     key: Array  # a raw uint32 key, so that checkpoints serialise it as plain data
     epoch: Array
+    best: eqx.Module  # the parameters with the lowest loss so far, and that loss
+    best_loss: Array
+    best_epoch: Array
 
 
 # Counts traces of the compiled chunk: tests use it to check for recompilation.
@@ -373,7 +384,14 @@ def _run_chunk(state: TrainState, static, batch, horizons, epochs, config: _Step
         params = keep(params, state.params)
         opt_state = keep(opt_state, state.opt_state)
         lr_scale = opt_state[-1].scale
-        new = TrainState(params, opt_state, key, state.epoch + active.astype(state.epoch.dtype))
+        # `loss` is that of the parameters before this step's update.
+        better = ok & (loss < state.best_loss)
+        best = jax.tree.map(lambda a, b: jnp.where(better, a, b), state.params, state.best)
+        new = TrainState(
+            params, opt_state, key, state.epoch + active.astype(state.epoch.dtype), best,
+            jnp.where(better, loss, state.best_loss),
+            jnp.where(better, state.epoch, state.best_epoch),
+        )
         return new, (loss, ok, lr_scale)
 
     return jax.lax.scan(epoch, state, horizons)
@@ -384,7 +402,9 @@ def _init_state(model: GCF, optimizer, config: TrainConfig) -> tuple[TrainState,
     spec = eqx.tree_at(lambda m: m.normaliser, trainable(model), replace=False)
     params, static = eqx.partition(model, spec)
     opt_state = optimizer.init(params)
-    return TrainState(params, opt_state, jr.PRNGKey(config.seed), jnp.zeros((), jnp.int32)), static
+    zero = jnp.zeros((), jnp.int32)
+    inf = jnp.asarray(jnp.inf, jax.tree.leaves(params)[0].dtype)
+    return TrainState(params, opt_state, jr.PRNGKey(config.seed), zero, params, inf, zero - 1), static
 
 
 def fit(
@@ -414,8 +434,9 @@ def fit(
       uninterrupted run ends.
     - `checkpoint`, `checkpoint_every`: where and how often to save.
 
-    **Returns:** `(model, history)`; `history` has per-epoch `loss`, `skipped`, `lr` and
-    the wall-clock `time` at the end of each chunk.
+    **Returns:** `(model, history)`; `history` has per-epoch `loss`, `skipped`, `lr`, the
+    wall-clock `time` and `epoch` at the end of each chunk, and `best_epoch` (the epoch
+    whose starting parameters had the lowest loss; those are returned with `keep_best`).
 
     ```python
     model, history = gcf.fit(gcf.GCF(2, key=jr.key(0)), gcf.data.lasa("Leaf_2"),
@@ -440,6 +461,7 @@ def fit(
     bar = tqdm(total=config.epochs, initial=start, disable=not config.progress, desc="fit")
     t0 = time.perf_counter() - (history["time"][-1] if history["time"] else 0.0)
     epoch = start
+    current = lambda: eqx.combine(state.best if config.keep_best else state.params, static)
     while epoch < config.epochs:
         n = config.chunk
         run = min(n, config.epochs - epoch)
@@ -459,12 +481,13 @@ def fit(
         epoch += run
         bar.update(run)
         bar.set_postfix(loss=f"{loss[-1]:.3g}", lr=f"{config.lr * scale[-1]:.2g}")
+        history["best_epoch"] = int(state.best_epoch)
         if callback is not None:
-            callback(eqx.combine(state.params, static), history)
+            callback(current(), history)
         if checkpoint is not None and checkpoint_every and epoch % checkpoint_every == 0:
-            _save_state(checkpoint, eqx.combine(state.params, static), state, history)
+            _save_state(checkpoint, current(), state, history)
     bar.close()
-    trained = eqx.combine(state.params, static)
+    trained = current()
     if checkpoint is not None:
         _save_state(checkpoint, trained, state, history)
     return trained, history

@@ -49,13 +49,14 @@ def demo_config(epochs: int | None = None, seed: int = 0):
         chunk=25,
         seed=seed,
         decoders=DEMO_DECODERS,
+        keep_best=True,
         **DEMO_WEIGHTS,
     )
 
 
 # The demo's schedule (benchmarks/lasa_fit.py measures it; the weights are explained in
 # docs/guide.md, "Fitting demonstrations").
-DEMO_EPOCHS = 350
+DEMO_EPOCHS = 600
 DEMO_LR = 1e-2
 DEMO_HORIZON = None
 DEMO_HORIZON_EPOCHS = 0
@@ -68,7 +69,7 @@ DEMO_DECODERS = "all"
 # The paper's H_B on a doubled clock: a demonstration then lasts long enough for the latent
 # state to near its attractor, so rollouts that run past the data settle at the goal.
 DEMO_MODEL = dict(
-    ensemble=5, num_flows=12, features=200, shared_features=True, latent_rate=2.0,
+    ensemble=5, num_flows=12, features=200, shared_features=False, latent_rate=2.0,
     latent_damping=1.0,
 )
 

@@ -129,12 +129,19 @@ def test_all_decoders_follow_the_prediction(data):
     assert np.isclose(float(a), float(b), rtol=1e-6)
 
 
-def test_fit_with_all_decoders(data):
+def test_fit_with_all_decoders_keeps_the_best(data):
     model = gcf.GCF(2, key=jr.key(6), **TOY)
-    config = gcf.TrainConfig(epochs=60, chunk=30, lr=1e-2, decoders="all", progress=False)
-    _, history = gcf.fit(model, data, config)
+    config = gcf.TrainConfig(
+        epochs=60, chunk=30, lr=1e-2, decoders="all", keep_best=True, progress=False
+    )
+    fitted, history = gcf.fit(model, data, config)
     loss = np.asarray(history["loss"])
     assert np.all(np.isfinite(loss)) and loss[-5:].mean() < 0.5 * loss[:5].mean()
+    # `keep_best` returns the parameters whose loss was the lowest of the run.
+    batch = gcf.make_batch(data.states, data.times)
+    again = float(gcf.gcf_loss(fitted, batch, None, None))
+    assert history["best_epoch"] == int(np.argmin(loss))
+    assert np.isclose(again, loss.min(), rtol=1e-5)
     with pytest.raises(ValueError, match="decoders"):
         gcf.TrainConfig(decoders="mixed")
 

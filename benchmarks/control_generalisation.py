@@ -42,14 +42,17 @@ CONFIG = gcf.control.ControlConfig(
 
 
 def load_or_train(model_dir, spec="lasa:Leaf_2", epochs=300):
-    """The trained run in `model_dir`, trained there with `gcf train`'s defaults if absent."""
-    from gcf_jax.cli import _train, load_dataset
+    """The trained run in `model_dir`, trained there if absent with the demo configuration
+    but the paper's Algorithm 2 and latent term (`decoders="drawn"`, `w_z=0.01`), whose
+    rollouts from off the data join the demonstrations more often (docs/guide.md)."""
+    from gcf_jax.cli import _train, demo_config, load_dataset
 
     path = pathlib.Path(model_dir)
     if (path / "model.json").exists():
         return gcf.load(path), load_dataset(spec)
     print(f"training {spec} into {path} ({epochs} epochs)...")
-    model, dataset, _, _ = _train(spec, path, epochs=epochs, ensemble=None, seed=0)
+    config = dataclasses.replace(demo_config(epochs), decoders="drawn", w_z=0.01)
+    model, dataset, _, _ = _train(spec, path, epochs=epochs, ensemble=None, seed=0, config=config)
     return model, dataset
 
 

@@ -1,8 +1,9 @@
 """DTWD on LASA Leaf_2 against wall-clock training time, until convergence.
 
     python benchmarks/lasa_fit.py [--epochs 2000] [--every 50] [--minutes 10]
-        [--ensemble 5] [--[no-]shared-features] [--decoders all] [--w-z 0] [--latent-damping 1]
-        [--latent-rate 2] [--save DIR] [--out benchmarks/results/lasa_fit.json]
+        [--ensemble 5] [--[no-]shared-features] [--decoders all] [--w-z 0] [--[no-]keep-best]
+        [--latent-damping 1] [--latent-rate 2] [--save DIR]
+        [--out benchmarks/results/lasa_fit.json]
 
 Trains the `gcf demo` configuration (N = 5, K = 12, n_f = 200; the schedule in
 `gcf_jax.cli.demo_config`) on Leaf_2 (7 demonstrations, ×4 downsampling) and, every
@@ -45,6 +46,10 @@ def main(argv=None):
         default=DEMO_MODEL["shared_features"], help="V and F share random features",
     )
     parser.add_argument("--decoders", choices=("drawn", "all", "own"), default=DEMO_DECODERS)
+    parser.add_argument(
+        "--keep-best", action=argparse.BooleanOptionalAction, default=True,
+        help="evaluate and save the lowest-loss parameters so far (the demo's choice)",
+    )
     parser.add_argument("--w-z", type=float, default=DEMO_WEIGHTS["w_z"], help="latent weight")
     parser.add_argument("--save", default=None, help="directory for the last model")
     parser.add_argument("--every", type=int, default=50)
@@ -63,7 +68,8 @@ def main(argv=None):
     model = gcf.GCF(dataset.dim, key=jr.key(args.seed), **model_kwargs)
     config = demo_config(args.epochs, args.seed)
     config = type(config)(**{**config.__dict__, "chunk": args.every, "progress": True,
-                                 "decoders": args.decoders, "w_z": args.w_z})
+                                 "decoders": args.decoders, "w_z": args.w_z,
+                                 "keep_best": args.keep_best})
     curve, spent, last = [], {"eval": 0.0}, {}
 
     def record(m, history):

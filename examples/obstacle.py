@@ -9,15 +9,18 @@ without it (which follows the demonstration through the obstacle):
 
     python examples/obstacle.py [--model DIR] [--out DIR] [--quick]
 
-With `--model DIR` (default `/tmp/leaf2_run`, trained with `gcf train` defaults if absent)
-on LASA Leaf_2; writes `DIR/obstacle.png` (default `docs/figures/`) and prints the minimum
+With `--model DIR` (default `/tmp/leaf2_run`, trained with Algorithm 2 if absent) on LASA
+Leaf_2; writes `DIR/obstacle.png` (default `docs/figures/`) and prints the minimum
 distance to the obstacle's centre, its radius and where the rollouts end (goal `*`; the
 model's attractor, its decoded latent origin, `x`).
 
-The figure in `docs/figures/obstacle.png` comes from the model that the fit benchmark trains
-(the demo configuration for 1400 epochs, ten minutes):
+The figure in `docs/figures/obstacle.png` comes from an ensemble trained with the paper's
+Algorithm 2, whose rollouts from off the data join the demonstrations more often than the
+demo's (docs/guide.md, "Fitting demonstrations"):
 
-    python benchmarks/lasa_fit.py --epochs 1400 --save /tmp/leaf2_run
+    python benchmarks/lasa_fit.py --decoders drawn --w-z 0.01 --shared-features \
+        --no-keep-best --epochs 1400 --minutes 60 --save /tmp/leaf2_run \
+        --out benchmarks/results/lasa_fit_drawn.json
     python examples/obstacle.py --model /tmp/leaf2_run
 """
 

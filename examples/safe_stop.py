@@ -11,8 +11,8 @@ With `--model DIR` the reference is a trained ensemble (a `gcf train` run on LAS
 trained there if absent) started at the first demonstration's start, and the goal is where
 the demonstrations end. Without it (and with `--quick`) the maps are near-identity (an
 untrained ensemble with tiny weights) and the reference is the latent flow itself. The
-figure in `docs/figures/` comes from `--model /tmp/leaf2_run` after
-`python benchmarks/lasa_fit.py --epochs 1400 --save /tmp/leaf2_run`.
+figure in `docs/figures/` comes from `--model /tmp/leaf2_run`, the Algorithm 2 ensemble of
+`examples/obstacle.py`.
 
     python examples/safe_stop.py [--model DIR] [--out DIR] [--quick] [--drag D] [--budget W]
 

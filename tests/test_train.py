@@ -129,6 +129,20 @@ def test_all_decoders_follow_the_prediction(data):
     assert np.isclose(float(a), float(b), rtol=1e-6)
 
 
+def test_whole_trajectories_without_latent_term_encode_only_the_starts(data):
+    # `horizon=None` with `w_z=0` encodes only the initial states: the loss is unchanged.
+    model = gcf.GCF(2, key=jr.key(7), **TOY)
+    batch = gcf.make_batch(data.states, data.times)
+    full = jnp.asarray(batch.states.shape[1])
+    for decoders in (None, jnp.asarray([1, 1])):
+        a = gcf.gcf_loss(model, batch, decoders, None, w_z=0.0)
+        b = gcf.gcf_loss(model, batch, decoders, full, w_z=0.0)
+        assert np.isclose(float(a), float(b), rtol=1e-5)
+    # With the latent term every state is encoded, and the term counts.
+    c = gcf.gcf_loss(model, batch, None, None, w_z=1.0)
+    assert float(c) > float(gcf.gcf_loss(model, batch, None, None, w_z=0.0))
+
+
 def test_fit_with_all_decoders_keeps_the_best(data):
     model = gcf.GCF(2, key=jr.key(6), **TOY)
     config = gcf.TrainConfig(

@@ -253,9 +253,9 @@ def gcf_loss(
     `GCF.predict` takes (`TrainConfig.decoders="all"`). The latent rollout restarts from the
     encoded data every `horizon` steps (multiple shooting; `None` or a horizon at least the
     trajectory length is the plain eq. 10). With `horizon=None` and `w_z=0` only the initial
-    states are encoded: nothing else needs them. `parts` weighs the position, momentum and action errors of
-    the ambient term (`TrainConfig.w_q/w_p/w_s`); `w_goal` weighs the attractor term
-    (`TrainConfig.w_goal`).
+    states are encoded: nothing else needs them. `parts` weighs the position, momentum and
+    action errors of the ambient term (`TrainConfig.w_q/w_p/w_s`); `w_goal` weighs the
+    attractor term (`TrainConfig.w_goal`).
     """
     params, static = eqx.partition(model.maps, eqx.is_array)
     H, rate = model.latent, model.config.latent_rate
@@ -320,7 +320,6 @@ class _StepSpec:
         return cls(**kwargs, shooting=config.horizon is not None)
 
 
-
 def make_optimizer(config: TrainConfig) -> optax.GradientTransformationExtraArgs:
     """Adam with global-norm clipping, L2 and a reduce-on-plateau schedule (App. C.2)."""
     return _optimizer(_StepSpec.of(config))
@@ -345,7 +344,7 @@ class TrainState(eqx.Module):
     opt_state: tuple
     key: Array  # a raw uint32 key, so that checkpoints serialise it as plain data
     epoch: Array
-    best: eqx.Module  # the parameters with the lowest loss so far, and that loss
+    best: eqx.Module  # the parameters with the lowest loss so far, that loss and its epoch
     best_loss: Array
     best_epoch: Array
 
@@ -361,8 +360,10 @@ def _run_chunk(state: TrainState, static, batch, horizons, epochs, config: _Step
 
     def loss_fn(params, decoders, horizon):
         model = eqx.combine(params, static)
+        # Without shooting the horizon is static: `gcf_loss` then skips what it does not need.
+        horizon = horizon if config.shooting else None
         return gcf_loss(
-            model, batch, decoders, horizon if config.shooting else None, w_x=config.w_x, w_z=config.w_z,
+            model, batch, decoders, horizon, w_x=config.w_x, w_z=config.w_z,
             parts=(config.w_q, config.w_p, config.w_s), w_goal=config.w_goal,
         )
 
@@ -404,7 +405,8 @@ def _init_state(model: GCF, optimizer, config: TrainConfig) -> tuple[TrainState,
     opt_state = optimizer.init(params)
     zero = jnp.zeros((), jnp.int32)
     inf = jnp.asarray(jnp.inf, jax.tree.leaves(params)[0].dtype)
-    return TrainState(params, opt_state, jr.PRNGKey(config.seed), zero, params, inf, zero - 1), static
+    state = TrainState(params, opt_state, jr.PRNGKey(config.seed), zero, params, inf, zero - 1)
+    return state, static
 
 
 def fit(

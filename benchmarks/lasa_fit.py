@@ -18,6 +18,7 @@ code reaches 203 mm on the same preprocessing in ~11 minutes.
 """
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import time
@@ -26,6 +27,7 @@ import jax.random as jr
 
 import gcf_jax as gcf
 from gcf_jax._evaluate import evaluate
+from gcf_jax._train import DECODERS
 from gcf_jax.cli import DEMO_DATASET, DEMO_DECODERS, DEMO_MODEL, DEMO_WEIGHTS, demo_config
 
 EF_DTWD_MM = 203.0
@@ -45,9 +47,9 @@ def main(argv=None):
         "--shared-features", action=argparse.BooleanOptionalAction,
         default=DEMO_MODEL["shared_features"], help="V and F share random features",
     )
-    parser.add_argument("--decoders", choices=("drawn", "all", "own"), default=DEMO_DECODERS)
+    parser.add_argument("--decoders", choices=DECODERS, default=DEMO_DECODERS)
     parser.add_argument(
-        "--keep-best", action=argparse.BooleanOptionalAction, default=True,
+        "--keep-best", action=argparse.BooleanOptionalAction, default=demo_config().keep_best,
         help="evaluate and save the lowest-loss parameters so far (the demo's choice)",
     )
     parser.add_argument("--w-z", type=float, default=DEMO_WEIGHTS["w_z"], help="latent weight")
@@ -67,9 +69,10 @@ def main(argv=None):
     }
     model = gcf.GCF(dataset.dim, key=jr.key(args.seed), **model_kwargs)
     config = demo_config(args.epochs, args.seed)
-    config = type(config)(**{**config.__dict__, "chunk": args.every, "progress": True,
-                                 "decoders": args.decoders, "w_z": args.w_z,
-                                 "keep_best": args.keep_best})
+    config = dataclasses.replace(
+        config, chunk=args.every, progress=True, decoders=args.decoders, w_z=args.w_z,
+        keep_best=args.keep_best,
+    )
     curve, spent, last = [], {"eval": 0.0}, {}
 
     def record(m, history):

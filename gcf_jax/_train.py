@@ -23,6 +23,10 @@ from .canonical import Normaliser
 from .nn import trainable
 
 
+# The ways `TrainConfig.decoders` trains an ensemble's members together.
+DECODERS = ("drawn", "all", "own")
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """Hyperparameters of `fit` (defaults: the paper's App. C.2, plus the horizon schedule).
@@ -108,10 +112,8 @@ class TrainConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0):
                 raise ValueError(f"`{name}` must be a number >= 0, got {v!r}.")
-        if self.decoders not in ("drawn", "all", "own"):
-            raise ValueError(
-                f"`decoders` must be 'drawn', 'all' or 'own', got {self.decoders!r}."
-            )
+        if self.decoders not in DECODERS:
+            raise ValueError(f"`decoders` must be one of {DECODERS}, got {self.decoders!r}.")
         if self.horizon is not None and (not isinstance(self.horizon, int) or self.horizon < 1):
             raise ValueError(f"`horizon` must be None or a positive int, got {self.horizon!r}.")
 

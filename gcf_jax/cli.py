@@ -298,6 +298,8 @@ def cmd_rollout(args):
 
 
 def main(argv=None):
+    from ._train import DECODERS
+
     parser = argparse.ArgumentParser(prog="gcf", description="Geometric Contact Flows.")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -324,7 +326,7 @@ def main(argv=None):
         help="attractor-at-goal weight (0 for data that do not end at rest)",
     )
     p.add_argument(
-        "--decoders", choices=("drawn", "all", "own"), default=DEMO_DECODERS,
+        "--decoders", choices=DECODERS, default=DEMO_DECODERS,
         help=f"ensemble training (TrainConfig.decoders; default {DEMO_DECODERS})",
     )
     p.add_argument("--latent-damping", type=float, default=None, help=f"default {DEMO_MODEL['latent_damping']}")

@@ -1,9 +1,10 @@
 """Time of one receding-horizon step of `gcf.control` on the CPU (LASA Leaf_2, N = 5).
 
-One step = one warm-started `gcf.control.solve` over a 2 s horizon at the data's sample
-time (LASA after ×4 downsampling; 2 s of data time is converted to normalised time with the
-dataset's normaliser), plus applying the first control. Target: under 50 ms, so a 10 Hz
-controller has room.
+One step = `gcf.control.receding_step`, the step `gcf.control.rollout` takes: one
+warm-started solve over a 2 s horizon at the data's sample time (LASA after ×4
+downsampling; 2 s of data time is converted to normalised time with the dataset's
+normaliser), applying the first control and shifting the plan. Target: under 50 ms, so a
+10 Hz controller has room.
 
     python benchmarks/control_speed.py [--model DIR] [--iterations 1] [--stride 15]
 
@@ -31,10 +32,10 @@ def control_contrast(model, dataset, config, *, far=0.1):
     `config.sigma_floor` at the ensemble's level on the data, the first is near zero."""
     from scipy.spatial import cKDTree
 
-    from gcf_jax._evaluate import grid_starts
+    from gcf_jax.evaluate import grid_starts
 
     def mean_u(x):
-        z0 = jnp.mean(model.encode_normalised(x), axis=0)
+        z0 = model.encode_mean_normalised(x)
         plan, _ = gcf.control.solve(model, z0, config=config)
         return jnp.mean(jnp.linalg.norm(plan, axis=-1))
 
@@ -67,15 +68,13 @@ def main(argv=None):
         sigma_floor=gcf.control.uncertainty_floor(model, dataset),
     )
     start = jnp.asarray(dataset.states[0][0]) + jnp.array([0.1, 0.1, 0.0, 0.0, 0.0])
-    z = model.encode_normalised(start).mean(0)
-    plan, _ = gcf.control.solve(model, z, config=config)  # compile
-    jax.block_until_ready(plan)
+    z = model.encode_mean_normalised(start)
+    z, _, plan = gcf.control.receding_step(model, z, config=config)  # compile
+    jax.block_until_ready(z)
     times = []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
-        plan, _ = gcf.control.solve(model, z, plan, config=config)
-        z = gcf.latent_step(model.latent, z, dt) + dt * plan[0]
-        plan = jnp.concatenate([plan[1:], jnp.zeros_like(plan[:1])])
+        z, _, plan = gcf.control.receding_step(model, z, plan, config=config)
         jax.block_until_ready(z)
         times.append(time.perf_counter() - t0)
     ms = 1e3 * np.asarray(times)
@@ -84,7 +83,7 @@ def main(argv=None):
         "dataset": dataset.name,
         "backend": jax.default_backend(),
         "ensemble": model.ensemble,
-        "shared_features": model.config.shared_features,
+        "shared_features": model.config.flow.shared_features,
         "horizon_steps": horizon,
         "horizon_data_seconds": 2.0,
         "dt_normalised": dt,

@@ -12,8 +12,9 @@ import pytest
 from scipy.spatial import cKDTree
 
 import gcf_jax as gcf
-from gcf_jax._evaluate import grid_starts
+from gcf_jax._model import single_member
 from gcf_jax.control import ControlConfig, Obstacle
+from gcf_jax.evaluate import generalisation, grid_starts
 
 from test_train import _synthetic
 
@@ -40,7 +41,7 @@ def config(data):
 
 def _mean_control(model, config, starts):
     def one(x):
-        z0 = jnp.mean(model.encode_normalised(x), axis=0)
+        z0 = model.encode_mean_normalised(x)
         plan, _ = gcf.control.solve(model, z0, config=config)
         return jnp.mean(jnp.linalg.norm(plan, axis=-1))
 
@@ -62,13 +63,13 @@ def test_uncertainty_floor_zeroes_control_on_the_data(model, data, config):
     assert floor > 0
     floored = dataclasses.replace(config, sigma_floor=floor)
     x = jnp.asarray(data.states[0][0])
-    z0 = jnp.mean(model.encode_normalised(x), axis=0)
+    z0 = model.encode_mean_normalised(x)
     # A plan from a data state whose horizon stays below the floor costs only its effort.
     short = dataclasses.replace(floored, horizon=2)
     plan, cost = gcf.control.solve(model, z0, config=short)
     assert float(jnp.max(jnp.abs(plan))) == 0.0 and float(cost) == 0.0
     # Off the data the floor only lowers the cost: the control still acts.
-    far = jnp.mean(model.encode_normalised(jnp.asarray(grid_starts(data, n=2, margin=0.5)[0])), 0)
+    far = model.encode_mean_normalised(jnp.asarray(grid_starts(data, n=2, margin=0.5)[0]))
     plan, _ = gcf.control.solve(model, far, config=floored)
     assert float(jnp.max(jnp.abs(plan))) > 0.0
     with pytest.raises(ValueError, match="quantile"):
@@ -76,7 +77,7 @@ def test_uncertainty_floor_zeroes_control_on_the_data(model, data, config):
 
 
 def test_solve_lowers_the_cost_and_accepts_optax(model, data, config):
-    z0 = jnp.mean(model.encode_normalised(jnp.asarray(grid_starts(data, n=2, margin=0.5)[0])), 0)
+    z0 = model.encode_mean_normalised(jnp.asarray(grid_starts(data, n=2, margin=0.5)[0]))
     zero = jnp.zeros((config.horizon, 5))
     before = gcf.control.plan_cost(model, z0, zero, config)
     plan, after = gcf.control.solve(model, z0, config=config)
@@ -90,7 +91,7 @@ def test_solve_lowers_the_cost_and_accepts_optax(model, data, config):
 def test_uncontrolled_rollout_is_the_latent_flow(model, data, config):
     x0 = jnp.asarray(data.states[0][0])
     r = gcf.control.rollout(model, x0, 15, config=config, control=False)
-    z0 = jnp.mean(model.encode_normalised(x0), 0)
+    z0 = model.encode_mean_normalised(x0)
     zs = model.latent_trajectory(z0, r.times)
     assert r.states.shape == (16, 5) and r.controls.shape == (15, 5) and r.sigma.shape == (16,)
     assert np.allclose(r.latents, zs, atol=1e-5)
@@ -108,8 +109,19 @@ def test_controlled_rollout_lowers_uncertainty(model, data, config):
     assert float(jnp.abs(ctrl.controls).max()) > 0
 
 
+def test_receding_step_is_the_rollouts_step(model, data, config):
+    x0 = jnp.asarray(grid_starts(data, n=2, margin=0.5)[0])
+    r = gcf.control.rollout(model, x0, 2, config=config)
+    z, plan = model.encode_mean_normalised(x0), None
+    for t in range(2):
+        z, u, plan = gcf.control.receding_step(model, z, plan, config=config)
+        assert plan.shape == (config.horizon, 5) and np.all(np.asarray(plan[-1]) == 0)
+        assert np.allclose(u, r.controls[t], atol=1e-5)
+        assert np.allclose(z, r.latents[t + 1], atol=1e-5)
+
+
 def test_single_member_has_no_uncertainty_and_no_control(model, data, config):
-    single = gcf.control.single_member(model, 1)
+    single = single_member(model, 1)
     x = jnp.asarray(data.states[0][0])
     assert single.ensemble == 1
     assert np.allclose(single.encode_normalised(x)[0], model.encode_normalised(x)[1], atol=1e-6)
@@ -123,15 +135,15 @@ def test_obstacle_energy_peaks_at_the_obstacle(model, data):
     centre = data.positions[0][20]
     obs = Obstacle.disc(model, centre, 0.05, num=16, samples=4, dataset=data, key=jr.key(1))
     assert obs.points.shape == (16 * 4 * model.ensemble, 5)
-    inside = jnp.mean(model.encode_normalised(jnp.asarray(data.states[0][20])), 0)
-    far = jnp.mean(model.encode_normalised(jnp.array([0.9, -0.9, 0.0, 0.0, 0.0])), 0)
+    inside = model.encode_mean_normalised(jnp.asarray(data.states[0][20]))
+    far = model.encode_mean_normalised(jnp.array([0.9, -0.9, 0.0, 0.0, 0.0]))
     assert float(obs.energy(inside)) > 10 * float(obs.energy(far))
     assert np.all(np.isfinite(jax.grad(obs.energy)(inside)))
     assert float(obs.distance(centre)) <= 0.05
 
 
 def test_generalisation_reports_ratios(model, data, config):
-    result = gcf.control.generalisation(model, data, grid=2, steps=10, config=config, batch=4)
+    result = generalisation(model, data, grid=2, steps=10, config=config, batch=4)
     assert len(result["ratios"]) == 4 and 0.0 <= result["mean"] <= 1.0
     assert np.asarray(result["positions"]).shape == (4, 11, 2)
 
@@ -202,6 +214,8 @@ def test_bad_input(model, data, config):
         gcf.control.rollout(model, jnp.zeros(5), 0, config=config)
     with pytest.raises(ValueError, match="plan"):
         gcf.control.solve(model, jnp.zeros(5), jnp.zeros((3, 5)), config=config)
+    with pytest.raises(ValueError, match="plan"):
+        gcf.control.receding_step(model, jnp.zeros(5), jnp.zeros((3, 5)), config=config)
     bad = Obstacle(jnp.zeros((4, 3)), jnp.asarray(0.1), jnp.zeros((1, 1)))
     with pytest.raises(ValueError, match="obstacle"):
         gcf.control.rollout(model, jnp.zeros(5), 5, config=config, obstacle=bad)

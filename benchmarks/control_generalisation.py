@@ -29,9 +29,9 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
 
 import gcf_jax as gcf  # noqa: E402
+from gcf_jax.recipes import configuration, default_run_dir, load_dataset, load_or_train  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -41,31 +41,21 @@ CONFIG = gcf.control.ControlConfig(
 )
 
 
-def load_or_train(model_dir, spec="lasa:Leaf_2", epochs=300):
-    """The trained run in `model_dir`, trained there if absent with the demo configuration
-    but the paper's Algorithm 2 and latent term (`decoders="drawn"`, `w_z=0.01`), whose
-    rollouts from off the data join the demonstrations more often (docs/guide.md)."""
-    from gcf_jax.cli import _train, demo_config, load_dataset
-
-    path = pathlib.Path(model_dir)
-    if (path / "model.json").exists():
-        return gcf.load(path), load_dataset(spec)
-    print(f"training {spec} into {path} ({epochs} epochs)...")
-    config = dataclasses.replace(demo_config(epochs), decoders="drawn", w_z=0.01)
-    model, dataset, _, _ = _train(spec, path, epochs=epochs, ensemble=None, seed=0, config=config)
-    return model, dataset
+# The model the control examples share: the paper's Algorithm 2 with the latent term, whose
+# rollouts from off the data join the demonstrations more often (docs/guide.md).
+CONTROL_MODEL_CONFIG = configuration("algorithm2", epochs=300)
 
 
 def run(model, dataset, *, grid, config, steps=None):
     settings = {
         "ensemble + control": (model, True),
         "ensemble, no control": (model, False),
-        "single member + control": (gcf.control.single_member(model, 0), True),
+        "single member + control": (gcf.single_member(model, 0), True),
     }
     results = {}
     for name, (m, control) in settings.items():
         t0 = time.perf_counter()
-        r = gcf.control.generalisation(m, dataset, grid=grid, config=config, control=control, steps=steps)
+        r = gcf.evaluate.generalisation(m, dataset, grid=grid, config=config, control=control, steps=steps)
         r["seconds"] = time.perf_counter() - t0
         print(f"{name:26s} convergence ratio {r['mean']:.3f} ± {r['std']:.3f}  ({r['seconds']:.0f} s)", flush=True)
         results[name] = r
@@ -86,7 +76,10 @@ def violin(results, path):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", default="/tmp/leaf2_run", help="a `gcf train` run (trained if absent)")
+    parser.add_argument(
+        "--model", default=str(default_run_dir("leaf2_algorithm2")),
+        help="a `gcf train` run (trained there if absent; default ./gcf_runs/leaf2_algorithm2)",
+    )
     parser.add_argument("--grid", type=int, default=10)
     parser.add_argument("--quick", action="store_true", help="toy model and grid, for the tests")
     parser.add_argument("--out", default=None, help="output directory (default: the repository's)")
@@ -95,14 +88,12 @@ def main(argv=None):
     if args.quick:
         import jax.random as jr
 
-        from gcf_jax.cli import load_dataset
-
         dataset = load_dataset("damped_oscillator")
         model = gcf.GCF(dataset.dim, key=jr.key(0), ensemble=2, num_flows=2, features=16)
         model, _ = gcf.fit(model, dataset, gcf.TrainConfig(epochs=20, chunk=20, progress=False))
         grid, steps = 2, 20
     else:
-        model, dataset = load_or_train(args.model)
+        model, dataset = load_or_train(args.model, config=CONTROL_MODEL_CONFIG)
         grid, steps = args.grid, None
     out = pathlib.Path(args.out) if args.out else None
     json_path = (out or ROOT / "benchmarks" / "results") / "control_generalisation.json"

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import gcf_jax as gcf
+from gcf_jax.recipes import configuration, default_run_dir, load_or_train
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -49,17 +50,18 @@ def control_contrast(model, dataset, config, *, far=0.1):
 
 
 def main(argv=None):
-    from control_generalisation import load_or_train
-
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", default="/tmp/leaf2_run")
+    parser.add_argument(
+        "--model", default=str(default_run_dir("leaf2_algorithm2")),
+        help="a `gcf train` run (trained there with Algorithm 2, 300 epochs, if absent)",
+    )
     parser.add_argument("--iterations", type=int, default=1)
     parser.add_argument("--stride", type=int, default=15)
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "control_speed.json"))
     args = parser.parse_args(argv)
 
-    model, dataset = load_or_train(args.model)
+    model, dataset = load_or_train(args.model, config=configuration("algorithm2", epochs=300))
     dt = float(np.mean(np.diff(dataset.times[0])))
     horizon = int(round(float(dataset.normaliser.normalise_time(2.0)) / dt))
     config = gcf.control.ControlConfig(
@@ -107,7 +109,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    import sys
-
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
     main()

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import jax.random as jr
 
 import gcf_jax as gcf
-from _timing import timeit
+from timing import timeit
 
 
 def main(argv=None):
@@ -37,8 +37,8 @@ def main(argv=None):
     per_state = phi.num_flows * 3 * phi.flows.kinetic.weight.shape[-1]  # K·3·n_f = 7200
     theta = jr.uniform(jr.key(2), (n, per_state), minval=-10.0, maxval=10.0)
 
-    forward = eqx.filter_jit(lambda m, x: jax.vmap(m._forward)(x))
-    inverse = eqx.filter_jit(lambda m, z: jax.vmap(m._inverse)(z))
+    forward = eqx.filter_jit(lambda m, x: jax.vmap(m.forward_unchecked)(x))
+    inverse = eqx.filter_jit(lambda m, z: jax.vmap(m.inverse_unchecked)(z))
     zs = forward(phi, xs)
     t = {
         "forward": timeit(forward, phi, xs, repeats=args.repeats),

@@ -6,7 +6,7 @@
         [--out benchmarks/results/lasa_fit.json]
 
 Trains the `gcf demo` configuration (N = 5, K = 12, n_f = 200; the schedule in
-`gcf_jax.cli.demo_config`) on Leaf_2 (7 demonstrations, ×4 downsampling) and, every
+`gcf_jax.recipes.configuration("demo")`) on Leaf_2 (7 demonstrations, ×4 downsampling) and, every
 `--every` epochs, reproduces every demonstration from its first state with the model that
 `gcf.fit` would return at that point (the lowest-loss parameters so far: the demo keeps
 the best) and measures the DTWD to it in mm (mean over demonstrations; per point and
@@ -26,9 +26,8 @@ import time
 import jax.random as jr
 
 import gcf_jax as gcf
-from gcf_jax._evaluate import evaluate
-from gcf_jax._train import DECODERS
-from gcf_jax.cli import DEMO_DATASET, DEMO_DECODERS, DEMO_MODEL, DEMO_WEIGHTS, demo_config
+from gcf_jax.evaluate import evaluate
+from gcf_jax.recipes import DEMO_DATASET, DEMO_MODEL, configuration, load_dataset, save_run
 
 EF_DTWD_MM = 203.0
 
@@ -41,18 +40,19 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--epochs", type=int, default=2000)
     parser.add_argument("--ensemble", type=int, default=DEMO_MODEL["ensemble"])
-    parser.add_argument("--latent-damping", type=float, default=DEMO_MODEL["latent_damping"])
+    parser.add_argument("--latent-damping", type=float, default=1.0)
     parser.add_argument("--latent-rate", type=float, default=DEMO_MODEL["latent_rate"])
     parser.add_argument(
         "--shared-features", action=argparse.BooleanOptionalAction,
         default=DEMO_MODEL["shared_features"], help="V and F share random features",
     )
-    parser.add_argument("--decoders", choices=DECODERS, default=DEMO_DECODERS)
+    demo = configuration("demo")
+    parser.add_argument("--decoders", choices=gcf.DECODERS, default=demo.decoders)
     parser.add_argument(
-        "--keep-best", action=argparse.BooleanOptionalAction, default=demo_config().keep_best,
+        "--keep-best", action=argparse.BooleanOptionalAction, default=demo.keep_best,
         help="evaluate and save the lowest-loss parameters so far (the demo's choice)",
     )
-    parser.add_argument("--w-z", type=float, default=DEMO_WEIGHTS["w_z"], help="latent weight")
+    parser.add_argument("--w-z", type=float, default=demo.w_z, help="latent weight")
     parser.add_argument("--save", default=None, help="directory for the last model")
     parser.add_argument("--every", type=int, default=50)
     parser.add_argument("--minutes", type=float, default=10.0)
@@ -62,13 +62,13 @@ def main(argv=None):
     )
     args = parser.parse_args(argv)
 
-    dataset = gcf.cli.load_dataset(DEMO_DATASET)
+    dataset = load_dataset(DEMO_DATASET)
     model_kwargs = {
         **DEMO_MODEL, "ensemble": args.ensemble, "shared_features": args.shared_features,
-        "latent_damping": args.latent_damping, "latent_rate": args.latent_rate,
+        "latent": gcf.hamiltonians.Damped(args.latent_damping), "latent_rate": args.latent_rate,
     }
     model = gcf.GCF(dataset.dim, key=jr.key(args.seed), **model_kwargs)
-    config = demo_config(args.epochs, args.seed)
+    config = configuration("demo", epochs=args.epochs, seed=args.seed)
     config = dataclasses.replace(
         config, chunk=args.every, progress=True, decoders=args.decoders, w_z=args.w_z,
         keep_best=args.keep_best,
@@ -109,7 +109,7 @@ def main(argv=None):
     reached = next((c for c in curve if c["dtwd_mm"] <= EF_DTWD_MM), None)
     result = {
         "dataset": DEMO_DATASET,
-        "model": model_kwargs,
+        "model": model.config.to_json(),
         "config": {k: v for k, v in config.__dict__.items()},
         "curve": curve,
         "best": best,
@@ -117,7 +117,7 @@ def main(argv=None):
         "reached_ef_at": reached,
     }
     if args.save:
-        gcf.cli.save_run(args.save, last["model"], DEMO_DATASET)
+        save_run(args.save, last["model"], DEMO_DATASET)
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))

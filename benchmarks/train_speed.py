@@ -14,7 +14,7 @@ demonstrations after ×4 downsampling), full batch, Algorithm 2. Times, in one r
 
 Each for `shared_features=False` (the paper's independent V and F networks) and `True`.
 Then `epoch` again with the training of `gcf demo` at the same sizes (`demo_training`:
-`decoders="all"`, `w_z=0`, so only the initial states are encoded; `gcf_jax.cli.demo_config`).
+`decoders="all"`, `w_z=0`, so only the initial states are encoded; `gcf_jax.recipes.configuration("demo")`).
 """
 
 import argparse
@@ -27,27 +27,26 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.random as jr
+import numpy as np
 
 import gcf_jax as gcf
-from _timing import timeit
-from gcf_jax import _train
-from gcf_jax.cli import DEMO_MODEL, demo_config
+from gcf_jax.recipes import DEMO_MODEL, configuration
+from timing import timeit
 
 
-def _setup(dataset, model, config, chunk):
-    batch = gcf.make_batch(dataset.states, dataset.times)
-    config = dataclasses.replace(config, epochs=10**6, chunk=chunk, progress=False)
-    spec = _train._StepSpec.of(config)
-    state, static = _train._init_state(model, _train._optimizer(spec), config)
-    horizons = jnp.full((chunk,), batch.states.shape[1], jnp.int32)
-    epochs = jnp.asarray(10**6, jnp.int32)
-    run = lambda s: _train._run_chunk(s, static, batch, horizons, epochs, spec)
-    return batch, state, static, run
+def epoch_seconds(model, dataset, config, *, chunk, repeats):
+    """Seconds per epoch of `gcf.fit`: the median wall time of a compiled chunk (the first
+    chunk, which compiles, excluded), over `chunk` epochs."""
+    config = dataclasses.replace(config, epochs=chunk * (repeats + 1), chunk=chunk, progress=False)
+    _, history = gcf.fit(model, dataset, config)
+    times = np.diff(history["time"])
+    return float(np.median(times)) / chunk
 
 
 def measure(dataset, *, shared, repeats, chunk):
     model = gcf.GCF(2, ensemble=5, shared_features=shared, key=jr.key(0))
-    batch, state, static, run = _setup(dataset, model, gcf.TrainConfig(), chunk)
+    batch = gcf.make_batch(dataset.states, dataset.times)
+    params, static = eqx.partition(model, gcf.nn.trainable(model))
     decoders = jnp.asarray([1, 3, 0, 4, 2])
     horizon = jnp.asarray(batch.states.shape[1])
 
@@ -57,16 +56,16 @@ def measure(dataset, *, shared, repeats, chunk):
     loss_jit = eqx.filter_jit(loss)
     grad_jit = eqx.filter_jit(eqx.filter_value_and_grad(loss))
     return {
-        "loss_s": timeit(loss_jit, state.params, repeats=repeats),
-        "loss_and_grad_s": timeit(grad_jit, state.params, repeats=repeats),
-        "epoch_s": timeit(run, state, repeats=max(1, repeats // 2)) / chunk,
+        "loss_s": timeit(loss_jit, params, repeats=repeats),
+        "loss_and_grad_s": timeit(grad_jit, params, repeats=repeats),
+        "epoch_s": epoch_seconds(model, dataset, gcf.TrainConfig(), chunk=chunk, repeats=max(1, repeats // 2)),
     }
 
 
 def measure_demo(dataset, *, shared, repeats, chunk):
     model = gcf.GCF(2, key=jr.key(0), **{**DEMO_MODEL, "shared_features": shared})
-    _, state, _, run = _setup(dataset, model, demo_config(), chunk)
-    return {"epoch_s": timeit(run, state, repeats=max(1, repeats // 2)) / chunk}
+    config = configuration("demo")
+    return {"epoch_s": epoch_seconds(model, dataset, config, chunk=chunk, repeats=max(1, repeats // 2))}
 
 
 def main(argv=None):

@@ -105,7 +105,7 @@ def main(argv=None):
     model = gcf.GCF(
         1,
         latent_rate=args.latent_rate,
-        latent_damping=args.latent_damping,
+        latent=gcf.hamiltonians.Damped(args.latent_damping),
         key=key_gcf,
         **size["gcf"],
     )

@@ -9,8 +9,8 @@ without it (which follows the demonstration through the obstacle):
 
     python examples/obstacle.py [--model DIR] [--out DIR] [--quick]
 
-With `--model DIR` (default `/tmp/leaf2_run`, trained with Algorithm 2 if absent) on LASA
-Leaf_2; writes `DIR/obstacle.png` (default `docs/figures/`) and prints the minimum
+With `--model DIR` (default `./gcf_runs/leaf2_algorithm2`, trained there with the paper's
+Algorithm 2 for 300 epochs if absent) on LASA Leaf_2; writes `DIR/obstacle.png` (default `docs/figures/`) and prints the minimum
 distance to the obstacle's centre, its radius and where the rollouts end (goal `*`; the
 model's attractor, its decoded latent origin, `x`).
 
@@ -19,9 +19,9 @@ Algorithm 2, whose rollouts from off the data join the demonstrations more often
 demo's (docs/guide.md, "Fitting demonstrations"):
 
     python benchmarks/lasa_fit.py --decoders drawn --w-z 0.01 --shared-features \
-        --no-keep-best --epochs 1400 --minutes 60 --save /tmp/leaf2_run \
+        --no-keep-best --epochs 1400 --minutes 60 --save gcf_runs/leaf2_drawn \
         --out benchmarks/results/lasa_fit_drawn.json
-    python examples/obstacle.py --model /tmp/leaf2_run
+    python examples/obstacle.py --model gcf_runs/leaf2_drawn
 """
 
 import argparse
@@ -36,14 +36,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 import gcf_jax as gcf  # noqa: E402
+from gcf_jax.recipes import configuration, default_run_dir, load_dataset, load_or_train  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def toy_model():
     """A small ensemble fitted briefly to three LASA demonstrations (for `--quick`)."""
-    from gcf_jax.cli import load_dataset
-
     dataset = load_dataset("lasa:Leaf_2")
     # Three demonstrations, every other sample: enough to exercise the pipeline quickly.
     dataset = type(dataset)(
@@ -62,7 +61,10 @@ def toy_model():
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", default="/tmp/leaf2_run", help="a `gcf train` run")
+    parser.add_argument(
+        "--model", default=str(default_run_dir("leaf2_algorithm2")),
+        help="a `gcf train` run (trained there if absent)",
+    )
     parser.add_argument("--out", default=str(ROOT / "docs" / "figures"))
     parser.add_argument("--quick", action="store_true", help="toy size, for the tests")
     parser.add_argument("--demo", type=int, default=0)
@@ -73,12 +75,7 @@ def main(argv=None):
     if args.quick:
         model, dataset = toy_model()
     else:
-        import sys
-
-        sys.path.insert(0, str(ROOT / "benchmarks"))
-        from control_generalisation import load_or_train
-
-        model, dataset = load_or_train(args.model)
+        model, dataset = load_or_train(args.model, config=configuration("algorithm2", epochs=300))
     demo = dataset.states[args.demo]
     dt = float(np.mean(np.diff(dataset.times[args.demo])))
     config = gcf.control.ControlConfig(

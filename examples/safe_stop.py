@@ -11,8 +11,8 @@ With `--model DIR` the reference is a trained ensemble (a `gcf train` run on LAS
 trained there if absent) started at the first demonstration's start, and the goal is where
 the demonstrations end. Without it (and with `--quick`) the maps are near-identity (an
 untrained ensemble with tiny weights) and the reference is the latent flow itself. The
-figure in `docs/figures/` comes from `--model /tmp/leaf2_run`, the Algorithm 2 ensemble of
-`examples/obstacle.py`.
+figure in `docs/figures/` comes from `--model gcf_runs/leaf2_drawn`, the Algorithm 2
+ensemble of `examples/obstacle.py`.
 
     python examples/safe_stop.py [--model DIR] [--out DIR] [--quick] [--drag D] [--budget W]
 
@@ -33,6 +33,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 import gcf_jax as gcf  # noqa: E402
+from gcf_jax.recipes import configuration, load_or_train  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -50,12 +51,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     if args.model is not None and not args.quick:
-        import sys
-
-        sys.path.insert(0, str(ROOT / "benchmarks"))
-        from control_generalisation import load_or_train
-
-        model, dataset = load_or_train(args.model)
+        model, dataset = load_or_train(args.model, config=configuration("algorithm2", epochs=300))
         x0 = jnp.asarray(dataset.states[0][0])
         # The task's goal: where the demonstrations end.
         goal = jnp.asarray(np.mean([q[-1] for q in dataset.positions], axis=0))

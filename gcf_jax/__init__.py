@@ -5,35 +5,46 @@ from . import (
     canonical as canonical,
     control as control,
     data as data,
+    evaluate as evaluate,
     hamiltonians as hamiltonians,
     metrics as metrics,
     nn as nn,
     plot as plot,
+    recipes as recipes,
 )
 from ._contact import (
     contact_conditions as contact_conditions,
     contact_residual as contact_residual,
     contact_vector_field as contact_vector_field,
 )
+from ._batch import Batch as Batch, make_batch as make_batch
+from ._checkpoint import load as load, save as save
 from ._flow import (
     ContactFlow as ContactFlow,
     Contactomorphism as Contactomorphism,
+    FlowConfig as FlowConfig,
     default_init_scale as default_init_scale,
-)
-from ._model import GCF as GCF, GCFConfig as GCFConfig
-from ._train import (
-    TrainConfig as TrainConfig,
-    fit as fit,
-    gcf_loss as gcf_loss,
-    load as load,
-    make_batch as make_batch,
-    save as save,
 )
 from ._integrate import (
     integrate as integrate,
+    latent_rollout as latent_rollout,
     latent_step as latent_step,
     rk4_step as rk4_step,
     splitting_step as splitting_step,
+)
+from ._loss import (
+    DECODERS as DECODERS,
+    GCFLoss as GCFLoss,
+    gcf_loss as gcf_loss,
+    goal_loss as goal_loss,
+)
+from ._model import GCF as GCF, GCFConfig as GCFConfig, single_member as single_member
+from ._normaliser import Normaliser as Normaliser
+from ._train import (
+    TrainConfig as TrainConfig,
+    TrainState as TrainState,
+    fit as fit,
+    make_optimizer as make_optimizer,
 )
 from .nn import count_params as count_params
 from ._state import contact_form as contact_form, merge as merge, split as split

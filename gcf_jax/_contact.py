@@ -6,7 +6,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
-from ._state import check_state, contact_form, merge, split
+from ._checks import check_state
+from ._state import contact_form, merge, split
 
 
 def contact_vector_field(H) -> Callable:  # `H` unannotated: a non-callable gets our ValueError

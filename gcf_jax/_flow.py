@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import math
+import dataclasses
 from typing import Literal
 
 import equinox as eqx
@@ -11,8 +11,9 @@ import jax.numpy as jnp
 import jax.random as jr
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
-from ._state import check_finite, check_state, merge, split
-from .nn import RFF, _check_count, _check_positive
+from ._checks import check_choice, check_count, check_finite, check_positive, check_state
+from ._state import merge, split
+from .nn import RFF
 
 FStep = Literal["exact", "euler"]
 
@@ -27,6 +28,53 @@ def default_init_scale(d: int) -> float:
     identity (so ensemble members differ).
     """
     return 0.1 / d**1.5 if d > 1 else 0.1
+
+
+@dataclasses.dataclass(frozen=True)
+class FlowConfig:
+    """The hyperparameters of one `ContactFlow`, written once (paper defaults).
+
+    `ContactFlow`, `Contactomorphism`, `GCF` and the command line take these as keyword
+    arguments and keep them in this object; `gcf.save` writes it beside the weights.
+
+    **Fields:**
+
+    - `features`, `bandwidth`, `bound`: of each RFF network (paper: 200, 1, 2).
+    - `tau`: flow time (paper: 0.2).
+    - `fstep`: `"exact"` (default) or `"euler"` (the paper's first-order F-step).
+    - `init_scale`: initial output-weight scale (`None`: `default_init_scale(d)`).
+    - `shared_features`: V and F share their random features.
+    - `trig`: cos/sin implementation, see `gcf_jax.nn.RFF`.
+    """
+
+    features: int = 200
+    tau: float = 0.2
+    bandwidth: float = 1.0
+    bound: float = 2.0
+    fstep: str = "exact"  # an `FStep`; plain `str` so a bad value gets our ValueError
+    init_scale: float | None = None
+    shared_features: bool = False
+    trig: str = "auto"
+
+    def __post_init__(self):
+        check_count(features=self.features)
+        check_positive(tau=self.tau, bandwidth=self.bandwidth, bound=self.bound)
+        check_choice("fstep", self.fstep, ("exact", "euler"))
+        if self.init_scale is not None:
+            check_positive(init_scale=self.init_scale)
+        check_choice("shared_features", self.shared_features, (True, False))
+        check_choice("trig", self.trig, ("auto", "poly", "native"))
+
+
+def flow_config(config: FlowConfig | None, kwargs: dict) -> FlowConfig:
+    """A `FlowConfig` from an object or from keyword arguments (not both)."""
+    if config is None:
+        return FlowConfig(**kwargs)
+    if not isinstance(config, FlowConfig):
+        raise ValueError(f"`config` must be a gcf.FlowConfig, got {type(config).__name__}.")
+    if kwargs:
+        raise ValueError(f"give `config` or flow keyword arguments, not both; got {sorted(kwargs)}.")
+    return config
 
 
 class ContactFlow(eqx.Module):
@@ -54,12 +102,8 @@ class ContactFlow(eqx.Module):
     **Arguments:**
 
     - `d`: configuration dimension.
-    - `features`, `bandwidth`, `bound`: of each RFF network (paper: 200, 1, 2).
-    - `tau`: flow time (paper: 0.2).
-    - `fstep`: `"exact"` (default) or `"euler"`.
-    - `init_scale`: initial output-weight scale (default `default_init_scale(d)`).
-    - `shared_features`: share V's and F's random features.
-    - `trig`: cos/sin implementation, see `gcf_jax.nn.RFF`.
+    - `config`: a `FlowConfig`, or its fields as keyword arguments (`features`, `tau`,
+      `bandwidth`, `bound`, `fstep`, `init_scale`, `shared_features`, `trig`).
     - `key`: a `jax.random` key.
 
     ```python
@@ -72,50 +116,36 @@ class ContactFlow(eqx.Module):
     potential: RFF
     friction: RFF
     d: int = eqx.field(static=True)
-    tau: float = eqx.field(static=True)
-    fstep: str = eqx.field(static=True)
-    shared_features: bool = eqx.field(static=True)
+    config: FlowConfig = eqx.field(static=True)
 
-    def __init__(
-        self,
-        d: int,
-        *,
-        features: int = 200,
-        tau: float = 0.2,
-        bandwidth: float = 1.0,
-        bound: float = 2.0,
-        fstep: str = "exact",  # an `FStep`; plain `str` so a bad value gets our ValueError
-        init_scale: float | None = None,
-        shared_features: bool = False,
-        trig: str = "auto",
-        key: PRNGKeyArray,
-    ):
-        _check_count(d=d, features=features)
-        _check_positive(tau=tau, bandwidth=bandwidth, bound=bound)
-        if fstep not in ("exact", "euler"):
-            raise ValueError(f"`fstep` must be 'exact' or 'euler', got {fstep!r}.")
-        init_scale = default_init_scale(d) if init_scale is None else init_scale
+    def __init__(self, d: int, *, config: FlowConfig | None = None, key: PRNGKeyArray, **kwargs):
+        check_count(d=d)
+        config = flow_config(config, kwargs)
+        init_scale = default_init_scale(d) if config.init_scale is None else config.init_scale
         k_m, k_v, k_f = jr.split(key, 3)
         kw = dict(
-            features=features, bandwidth=bandwidth, bound=bound, init_scale=init_scale, trig=trig
+            features=config.features, bandwidth=config.bandwidth, bound=config.bound,
+            init_scale=init_scale, trig=config.trig,
         )
         self.kinetic = RFF(d, key=k_m, **kw)
         self.potential = RFF(d, key=k_v, **kw)
         friction = RFF(d, key=k_f, **kw)
-        if shared_features:
+        if config.shared_features:
             friction = eqx.tree_at(
                 lambda n: (n.omega, n.phase), friction, (self.potential.omega, self.potential.phase)
             )
         self.friction = friction
         self.d = d
-        self.tau = float(tau)
-        self.fstep = fstep
-        self.shared_features = shared_features
+        self.config = config
+
+    @property
+    def tau(self) -> float:
+        return self.config.tau
 
     # --- the networks at q (V and F) and at p (T)
 
     def _potential_friction(self, q):
-        if self.shared_features:
+        if self.config.shared_features:
             cos, sin = self.potential.features(q)
             return self.potential.head(cos, sin), self.friction.head(cos, sin)
         return self.potential.value_and_grad(q), self.friction.value_and_grad(q)
@@ -134,7 +164,7 @@ class ContactFlow(eqx.Module):
         q, p, s = split(x)
         tau = self.tau
         (V, dV), (F, dF) = self._potential_friction(q)
-        if self.fstep == "exact":
+        if self.config.fstep == "exact":
             decay = jnp.exp(-F * tau)
             p = decay * (p - tau * s * dF)
             s = decay * s
@@ -159,7 +189,7 @@ class ContactFlow(eqx.Module):
         (V, dV), (F, dF) = self._potential_friction(q)
         s = s + tau * V
         p = p + tau * dV
-        if self.fstep == "exact":
+        if self.config.fstep == "exact":
             growth = jnp.exp(F * tau)
             s = growth * s
             p = growth * p + tau * s * dF
@@ -188,8 +218,13 @@ class Contactomorphism(eqx.Module):
     and for trained weights much larger than the initial ones, expect float32 round-trip
     error to grow and, eventually, overflow.
 
-    **Arguments:** as `ContactFlow`, plus `num_flows` (`K`, paper 12) and `unroll`
-    (`True`, or an int passed to `lax.scan`).
+    **Arguments:**
+
+    - `d`: configuration dimension.
+    - `num_flows`: `K` (paper 12).
+    - `config` or keyword arguments: each flow's `FlowConfig`, as for `ContactFlow`.
+    - `unroll`: `True`, or an int passed to `lax.scan`.
+    - `key`: a `jax.random` key.
 
     ```python
     phi = gcf.Contactomorphism(2, key=jr.key(0))    # paper defaults: K=12, tau=0.2, n_f=200
@@ -208,34 +243,22 @@ class Contactomorphism(eqx.Module):
         d: int,
         *,
         num_flows: int = 12,
-        features: int = 200,
-        tau: float = 0.2,
-        bandwidth: float = 1.0,
-        bound: float = 2.0,
-        fstep: str = "exact",  # an `FStep`; plain `str` so a bad value gets our ValueError
-        init_scale: float | None = None,
-        shared_features: bool = False,
-        trig: str = "auto",
+        config: FlowConfig | None = None,
         unroll: int | bool = True,
         key: PRNGKeyArray,
+        **kwargs,
     ):
-        _check_count(num_flows=num_flows)
-        make = lambda k: ContactFlow(
-            d,
-            features=features,
-            tau=tau,
-            bandwidth=bandwidth,
-            bound=bound,
-            fstep=fstep,
-            init_scale=init_scale,
-            shared_features=shared_features,
-            trig=trig,
-            key=k,
-        )
+        check_count(num_flows=num_flows)
+        config = flow_config(config, kwargs)
+        make = lambda k: ContactFlow(d, config=config, key=k)
         self.flows = eqx.filter_vmap(make)(jr.split(key, num_flows))
         self.num_flows = num_flows
         self.d = d
         self.unroll = unroll
+
+    @property
+    def config(self) -> FlowConfig:
+        return self.flows.config
 
     def _scan(self, x, method: str, reverse: bool):
         params, static = eqx.partition(self.flows, eqx.is_array)
@@ -247,11 +270,12 @@ class Contactomorphism(eqx.Module):
         y, _ = jax.lax.scan(body, x, params, reverse=reverse, unroll=self.unroll)
         return y
 
-    def _forward(self, x: Float[Array, " D"]) -> Float[Array, " D"]:
-        # Unchecked: the training and prediction paths check their inputs once, outside.
+    def forward_unchecked(self, x: Float[Array, " D"]) -> Float[Array, " D"]:
+        """`forward` without the checks, for inner loops whose inputs were checked once."""
         return self._scan(x, "forward", reverse=False)
 
-    def _inverse(self, z: Float[Array, " D"]) -> Float[Array, " D"]:
+    def inverse_unchecked(self, z: Float[Array, " D"]) -> Float[Array, " D"]:
+        """`inverse` without the checks, for inner loops whose inputs were checked once."""
         return self._scan(z, "inverse", reverse=True)
 
     def forward(self, x: ArrayLike) -> Float[Array, " D"]:

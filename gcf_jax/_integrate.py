@@ -1,17 +1,16 @@
-"""Integrating latent contact dynamics: diffrax solves and the exact splitting step."""
+"""Integrating latent contact dynamics: diffrax solves, the exact splitting and RK4 steps,
+and the fixed-step latent rollout that training and prediction share."""
 
-import functools
 from collections.abc import Callable
 
 import diffrax
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
-from . import hamiltonians
+from .hamiltonians import AbstractSplitHamiltonian, kinetic_flow
 from ._contact import contact_vector_field
-from ._state import check_finite, check_state, merge, split
+from ._checks import check_finite, check_state
 
 _SOLVERS = {
     "tsit5": diffrax.Tsit5,
@@ -20,47 +19,9 @@ _SOLVERS = {
 }
 
 
-def _kinetic_flow(x: Float[Array, " D"], t) -> Float[Array, " D"]:
-    # Exact time-t flow of T = ½|p|²: q moves with p, s gains t·(p·p - T) = t·½|p|².
-    q, p, s = split(x)
-    return merge(q + t * p, p, s + 0.5 * t * jnp.sum(p**2))
-
-
-def _spring_flow(x: Float[Array, " D"], t) -> Float[Array, " D"]:
-    # Exact time-t flow of U = ½|q|²: q fixed, p pushed back, s loses t·U.
-    q, p, s = split(x)
-    return merge(q, p - t * q, s - 0.5 * t * jnp.sum(q**2))
-
-
-def _damped_spring_flow(x: Float[Array, " D"], t, gamma=1.0) -> Float[Array, " D"]:
-    # Exact time-t flow of U = ½|q|² + γ s: pdot = -q - γ p, sdot = -U, linear with q fixed.
-    q, p, s = split(x)
-    half_q2 = 0.5 * jnp.sum(q**2)
-    decay = jnp.exp(-gamma * t)
-    p_t = -q / gamma + (p + q / gamma) * decay
-    s_t = -half_q2 / gamma + (s + half_q2 / gamma) * decay
-    return merge(q, p_t, s_t)
-
-
-# Hamiltonians H = ½|p|² + U(q, s) whose potential part has a closed-form flow.
-_POTENTIAL_FLOWS = {
-    hamiltonians.harmonic: _spring_flow,
-    hamiltonians.damped: _damped_spring_flow,
-}
-
-
-def _potential_flow(H: Callable):
-    if isinstance(H, hamiltonians.Damped):
-        return functools.partial(_damped_spring_flow, gamma=H.gamma)
-    try:
-        return _POTENTIAL_FLOWS.get(H)
-    except TypeError:  # an unhashable callable has no splitting
-        return None
-
-
 def has_splitting(H: Callable) -> bool:
-    """Whether `H` has the exact splitting integrator (`harmonic`, `damped`, `Damped(γ)`)."""
-    return _potential_flow(H) is not None
+    """Whether `H` has the exact splitting integrator (an `AbstractSplitHamiltonian`)."""
+    return isinstance(H, AbstractSplitHamiltonian)
 
 
 def splitting_step(H: Callable, x: Float[Array, " D"], dt) -> Float[Array, " D"]:
@@ -79,30 +40,73 @@ def splitting_step(H: Callable, x: Float[Array, " D"], dt) -> Float[Array, " D"]
     x1 = gcf.splitting_step(gcf.hamiltonians.damped, x0, 0.01)
     ```
     """
-    potential = _potential_flow(H)
-    if potential is None:
+    if not has_splitting(H):
         raise ValueError(
-            "solver='splitting' needs `H` = gcf.hamiltonians.harmonic, damped or Damped(gamma), "
-            f"got {getattr(H, '__name__', H)!r}; use solver='tsit5' for other Hamiltonians."
+            "solver='splitting' needs `H` to be a gcf.hamiltonians.AbstractSplitHamiltonian "
+            f"(harmonic, damped, Damped(gamma)), got {getattr(H, '__name__', H)!r}; use "
+            "solver='tsit5' for other Hamiltonians."
         )
-    x = potential(x, 0.5 * dt)
-    x = _kinetic_flow(x, dt)
-    return potential(x, 0.5 * dt)
+    x = H.potential_flow(x, 0.5 * dt)
+    x = kinetic_flow(x, dt)
+    return H.potential_flow(x, 0.5 * dt)
+
+
+def rk4(f: Callable, x: Float[Array, " D"], dt) -> Float[Array, " D"]:
+    """One classical Runge–Kutta step of the autonomous vector field `f(x)`."""
+    k1 = f(x)
+    k2 = f(x + 0.5 * dt * k1)
+    k3 = f(x + 0.5 * dt * k2)
+    k4 = f(x + dt * k3)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def rk4_step(H: Callable, x: Float[Array, " D"], dt) -> Float[Array, " D"]:
     """One classical Runge–Kutta step of the contact vector field of any `H`."""
     f = contact_vector_field(H)
-    k1 = f(None, x, None)
-    k2 = f(None, x + 0.5 * dt * k1, None)
-    k3 = f(None, x + 0.5 * dt * k2, None)
-    k4 = f(None, x + dt * k3, None)
-    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return rk4(lambda y: f(None, y, None), x, dt)
 
 
 def latent_step(H: Callable, x: Float[Array, " D"], dt) -> Float[Array, " D"]:
     """One fixed step of the latent flow: exact splitting where `H` has it, RK4 otherwise."""
     return splitting_step(H, x, dt) if has_splitting(H) else rk4_step(H, x, dt)
+
+
+def latent_rollout(
+    H: Callable, z0: Float[Array, " D"], dts: Float[Array, " S"], *, rate: float = 1.0
+) -> Float[Array, "S+1 D"]:
+    """States of the latent flow of `H` from `z0` after each step in `dts` (first row `z0`).
+
+    One `latent_step` per interval, at latent time `rate · dt`. A step of size 0 is the
+    identity, so padded steps are free.
+
+    ```python
+    zs = gcf.latent_rollout(gcf.hamiltonians.damped, z0, jnp.full(100, 0.01))   # (101, D)
+    ```
+    """
+
+    def step(z, dt):
+        z = latent_step(H, z, rate * dt)
+        return z, z
+
+    _, zs = jax.lax.scan(step, z0, dts)
+    return jnp.concatenate([z0[None], zs], axis=0)
+
+
+def shooting_rollout(
+    step: Callable, data: Float[Array, "T D"], dts: Float[Array, " T-1"], horizon
+) -> Float[Array, "T D"]:
+    """Multiple shooting: `step(x, dt)` from `data[0]`, restarted from `data` every `horizon`
+    steps (a traced int; `horizon >= T` is one rollout from `data[0]`)."""
+    T = data.shape[0]
+    restart = (jnp.arange(1, T) % horizon) == 0
+
+    def body(x, inputs):
+        dt, target, r = inputs
+        x = jnp.where(r, target, step(x, dt))
+        return x, x
+
+    _, xs = jax.lax.scan(body, data[0], (dts, data[1:], restart))
+    return jnp.concatenate([data[:1], xs], axis=0)
 
 
 def _check_times(ts) -> Array:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 
 import equinox as eqx
 import jax
@@ -12,52 +11,80 @@ import jax.random as jr
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
 from . import hamiltonians
-from ._flow import Contactomorphism
-from ._integrate import latent_step
-from ._state import check_finite, check_state
-from .canonical import Normaliser
-from .nn import _check_count
-
-LATENTS: dict[str, Callable] = {
-    "harmonic": hamiltonians.harmonic,
-    "damped": hamiltonians.damped,
-    "safe": hamiltonians.safe,
-}
-
-
-def latent_name(H: Callable) -> str:
-    for name, fn in LATENTS.items():
-        if fn is H:
-            return name
-    raise ValueError(
-        f"`latent` must be one of gcf.hamiltonians.{', '.join(LATENTS)} "
-        f"(or their names), got {getattr(H, '__name__', H)!r}."
-    )
-
+from ._flow import Contactomorphism, FlowConfig
+from ._integrate import latent_rollout
+from ._checks import check_count, check_finite, check_positive, check_state, check_type
+from ._normaliser import Normaliser
 
 @dataclasses.dataclass(frozen=True)
 class GCFConfig:
-    """The hyperparameters that rebuild a `GCF` (saved beside its weights by `gcf.save`)."""
+    """The hyperparameters that rebuild a `GCF`, written once (saved beside its weights).
+
+    **Fields:**
+
+    - `d`: configuration dimension.
+    - `ensemble`: number of members `N` (1 = Algorithm 1, no uncertainty).
+    - `num_flows`: flows `K` per member's `Contactomorphism` (paper 12).
+    - `latent`: the latent Hamiltonian, a `gcf.hamiltonians.AbstractHamiltonian`
+      (default `damped`, the paper's `H_B`; `Damped(gamma)`, `harmonic`, `safe`), or its name.
+    - `latent_rate`: latent time per unit of normalised data time.
+    - `flow`: each flow's `gcf.FlowConfig`.
+    """
 
     d: int
     ensemble: int = 5
     num_flows: int = 12
-    features: int = 200
-    tau: float = 0.2
-    bandwidth: float = 1.0
-    bound: float = 2.0
-    fstep: str = "exact"
-    latent: str = "damped"
+    latent: hamiltonians.AbstractHamiltonian | str = hamiltonians.damped
     latent_rate: float = 1.0
-    latent_damping: float = 1.0
-    init_scale: float | None = None
-    shared_features: bool = False
+    flow: FlowConfig = FlowConfig()
 
-    def map_kwargs(self) -> dict:
-        """The keyword arguments of each member's `Contactomorphism` (besides `d`, `key`)."""
-        names = ("num_flows", "features", "tau", "bandwidth", "bound", "fstep", "init_scale",
-                 "shared_features")  # fmt: skip
-        return {name: getattr(self, name) for name in names}
+    def __post_init__(self):
+        check_count(d=self.d, ensemble=self.ensemble, num_flows=self.num_flows)
+        if isinstance(self.latent, str):
+            object.__setattr__(self, "latent", hamiltonians.get(self.latent))
+        if not isinstance(self.latent, hamiltonians.AbstractHamiltonian):
+            raise ValueError(
+                f"`latent` must be a gcf.hamiltonians.AbstractHamiltonian or one of "
+                f"{sorted(hamiltonians.LATENTS)}, got {self.latent!r}."
+            )
+        check_positive(latent_rate=self.latent_rate)
+        object.__setattr__(self, "latent_rate", float(self.latent_rate))
+        if not isinstance(self.flow, FlowConfig):
+            raise ValueError(f"`flow` must be a gcf.FlowConfig, got {self.flow!r}.")
+
+    @classmethod
+    def make(cls, d: int, **kwargs) -> GCFConfig:
+        """A config from keyword arguments: its own fields and `FlowConfig`'s, flat."""
+        own = {f.name for f in dataclasses.fields(cls)} - {"d", "flow"}
+        flow = {k: v for k, v in kwargs.items() if k not in own}
+        return cls(d, flow=FlowConfig(**flow), **{k: v for k, v in kwargs.items() if k in own})
+
+    def to_json(self) -> dict:
+        """A JSON-ready dict; `from_json` inverts it."""
+        return {
+            "d": self.d,
+            "ensemble": self.ensemble,
+            "num_flows": self.num_flows,
+            "latent": self.latent.name,
+            "latent_params": self.latent.params(),
+            "latent_rate": self.latent_rate,
+            "flow": dataclasses.asdict(self.flow),
+        }
+
+    @classmethod
+    def from_json(cls, data: dict) -> GCFConfig:
+        """The config of a `to_json` dict (or of the flat dict of the first save format)."""
+        data = dict(data)
+        params = data.pop("latent_params", {})
+        if "latent_damping" in data:  # first format: the damping of `damped`, flat
+            damping = data.pop("latent_damping")
+            params = {"gamma": damping} if data.get("latent", "damped") == "damped" else {}
+        latent = hamiltonians.get(data.pop("latent", "damped"), **params)
+        flow = data.pop("flow", None)
+        if flow is None:
+            names = {f.name for f in dataclasses.fields(FlowConfig)}
+            flow = {k: data.pop(k) for k in list(data) if k in names}
+        return cls(latent=latent, flow=FlowConfig(**flow), **data)
 
 
 def _members(method: str):
@@ -70,25 +97,8 @@ def _members(method: str):
     return apply
 
 
-_encode_all = _members("_forward")
-_decode_all = _members("_inverse")
-
-
-def latent_rollout(
-    H: Callable, z0: Float[Array, " D"], dts: Float[Array, " S"], *, rate: float = 1.0
-) -> Float[Array, "S+1 D"]:
-    """States of the latent flow of `H` from `z0` after each step in `dts` (first row `z0`).
-
-    One fixed step per interval (exact splitting for `harmonic`/`damped`, RK4 otherwise),
-    at latent time `rate · dt`. A step of size 0 is the identity, so padded steps are free.
-    """
-
-    def step(z, dt):
-        z = latent_step(H, z, rate * dt)
-        return z, z
-
-    _, zs = jax.lax.scan(step, z0, dts)
-    return jnp.concatenate([z0[None], zs], axis=0)
+_encode_all = _members("forward_unchecked")
+_decode_all = _members("inverse_unchecked")
 
 
 class GCF(eqx.Module):
@@ -108,14 +118,10 @@ class GCF(eqx.Module):
     **Arguments:**
 
     - `d`: configuration dimension.
-    - `ensemble`: number of members `N` (1 = Algorithm 1, no uncertainty).
-    - `num_flows`, `features`, `tau`, `bandwidth`, `bound`, `fstep`, `init_scale`,
-      `shared_features`: of each member's `Contactomorphism`.
-    - `latent`: `gcf.hamiltonians.damped` (default), `harmonic`, `safe`, or their names.
-    - `latent_rate`: latent time per unit of normalised data time.
-    - `latent_damping`: `γ` of the damped latent `½|p|² + ½|q|² + γ s` (paper: 1). With
-      `latent_rate` it fixes how trajectories approach the goal (see
-      `gcf.hamiltonians.Damped`): a contactomorphism cannot change that.
+    - `config`: a `GCFConfig`, or its fields and `FlowConfig`'s as keyword arguments:
+      `ensemble` (5), `num_flows` (12), `latent` (`gcf.hamiltonians.damped`), `latent_rate`
+      (1), `features` (200), `tau` (0.2), `bandwidth`, `bound`, `fstep`, `init_scale`,
+      `shared_features`.
     - `normaliser`: the data's `Normaliser` (default: identity; `fit` sets it from data).
     - `key`: a `jax.random` key.
 
@@ -133,51 +139,20 @@ class GCF(eqx.Module):
         self,
         d: int,
         *,
-        ensemble: int = 5,
-        num_flows: int = 12,
-        features: int = 200,
-        tau: float = 0.2,
-        bandwidth: float = 1.0,
-        bound: float = 2.0,
-        fstep: str = "exact",
-        latent: Callable | str = hamiltonians.damped,
-        latent_rate: float = 1.0,
-        latent_damping: float = 1.0,
-        init_scale: float | None = None,
-        shared_features: bool = False,
+        config: GCFConfig | None = None,
         normaliser: Normaliser | None = None,
         key: PRNGKeyArray,
+        **kwargs,
     ):
-        _check_count(d=d, ensemble=ensemble)
-        name = latent if isinstance(latent, str) else latent_name(latent)
-        if name not in LATENTS:
-            raise ValueError(f"`latent` must be one of {sorted(LATENTS)}, got {latent!r}.")
-        if not (isinstance(latent_rate, (int, float)) and latent_rate > 0):
-            raise ValueError(f"`latent_rate` must be a number > 0, got {latent_rate!r}.")
-        if not (isinstance(latent_damping, (int, float)) and latent_damping > 0):
-            raise ValueError(f"`latent_damping` must be a number > 0, got {latent_damping!r}.")
-        if latent_damping != 1.0 and name != "damped":
-            raise ValueError(
-                f"`latent_damping` applies to latent='damped' only, got latent={name!r} with "
-                f"latent_damping={latent_damping!r}."
-            )
-        self.config = GCFConfig(
-            d=d,
-            ensemble=ensemble,
-            num_flows=num_flows,
-            features=features,
-            tau=float(tau),
-            bandwidth=float(bandwidth),
-            bound=float(bound),
-            fstep=fstep,
-            latent=name,
-            latent_rate=float(latent_rate),
-            latent_damping=float(latent_damping),
-            init_scale=init_scale,
-            shared_features=shared_features,
-        )
-        make = lambda k: Contactomorphism(d, key=k, **self.config.map_kwargs())
-        self.maps = eqx.filter_vmap(make)(jr.split(key, ensemble))
+        if config is None:
+            config = GCFConfig.make(d, **kwargs)
+        elif kwargs:
+            raise ValueError(f"give `config` or keyword arguments, not both; got {sorted(kwargs)}.")
+        elif not isinstance(config, GCFConfig) or config.d != d:
+            raise ValueError(f"`config` must be a gcf.GCFConfig with d = {d}, got {config!r}.")
+        self.config = config
+        make = lambda k: Contactomorphism(d, num_flows=config.num_flows, config=config.flow, key=k)
+        self.maps = eqx.filter_vmap(make)(jr.split(key, config.ensemble))
         self.normaliser = Normaliser() if normaliser is None else normaliser
 
     @property
@@ -189,11 +164,9 @@ class GCF(eqx.Module):
         return self.config.ensemble
 
     @property
-    def latent(self) -> Callable:
-        """The latent Hamiltonian (`Damped(latent_damping)` for a damping other than 1)."""
-        if self.config.latent == "damped" and self.config.latent_damping != 1.0:
-            return hamiltonians.Damped(self.config.latent_damping)
-        return LATENTS[self.config.latent]
+    def latent(self) -> hamiltonians.AbstractHamiltonian:
+        """The latent Hamiltonian."""
+        return self.config.latent
 
     def member(self, n: int) -> Contactomorphism:
         """The `n`-th member's contactomorphism."""
@@ -208,6 +181,10 @@ class GCF(eqx.Module):
         """Every member's latent image of one normalised state."""
         return _encode_all(self.maps, x)
 
+    def encode_mean_normalised(self, x: Float[Array, " D"]) -> Float[Array, " D"]:
+        """The ensemble's latent image of one normalised state: the mean of the members'."""
+        return jnp.mean(self.encode_normalised(x), axis=0)
+
     def decode_normalised(self, z: Float[Array, " D"]) -> Float[Array, "N D"]:
         """Every member's ambient (normalised) preimage of one latent state."""
         return _decode_all(self.maps, z)
@@ -218,13 +195,13 @@ class GCF(eqx.Module):
 
     def predict_normalised(self, x0: Float[Array, " D"], ts: Float[Array, " T"]) -> Float[Array, "T D"]:
         """`predict` in normalised units and times."""
-        z0 = jnp.mean(self.encode_normalised(x0), axis=0)
+        z0 = self.encode_mean_normalised(x0)
         zs = self.latent_trajectory(z0, ts)
         return jnp.mean(jax.vmap(self.decode_normalised)(zs), axis=1)
 
     def sigma_x_normalised(self, x: Float[Array, " D"]) -> Float[Array, ""]:
         """`Var_n[phi_n^{-1}(mean_m phi_m(x))]`, summed over components (normalised `x`)."""
-        z = jnp.mean(self.encode_normalised(x), axis=0)
+        z = self.encode_mean_normalised(x)
         return jnp.sum(jnp.var(self.decode_normalised(z), axis=0))
 
     def sigma_z(self, z: Float[Array, " D"]) -> Float[Array, ""]:
@@ -272,3 +249,26 @@ class GCF(eqx.Module):
     def sigma_x(self, x: ArrayLike) -> Float[Array, ""]:
         """Ambient uncertainty at a state given in the user's units (normalised variance)."""
         return self.sigma_x_normalised(self.normaliser.normalise_state(self._check(x, "x")))
+
+
+def skeleton(config: GCFConfig) -> GCF:
+    """A `GCF` of `config` whose array leaves are shapes only (`eqx.filter_eval_shape`): the
+    template that `gcf.load` fills, built without initialising any weights."""
+    return eqx.filter_eval_shape(lambda: GCF(config.d, config=config, key=jr.key(0)))
+
+
+def single_member(model: GCF, n: int = 0) -> GCF:
+    """A one-member `GCF` made of member `n` of `model` (same latent and normaliser).
+
+    With one member `σ_z ≡ 0`, so the uncertainty term of the control vanishes: the
+    ablation point of paper Table 6.
+
+    ```python
+    one = gcf.single_member(model, 0)
+    ```
+    """
+    check_type("model", model, GCF, "gcf.GCF")
+    member = model.member(n)
+    maps = jax.tree.map(lambda a: a[None] if eqx.is_array(a) else a, member)
+    like = skeleton(dataclasses.replace(model.config, ensemble=1))
+    return eqx.tree_at(lambda m: (m.maps, m.normaliser), like, (maps, model.normaliser))

@@ -21,34 +21,6 @@ def state_dim(size: int, *, name: str = "x") -> int:
     return (size - 1) // 2
 
 
-def check_state(x, *, name: str = "x", d: int | None = None) -> Array:
-    """Validate one state at trace time: a 1-D inexact array of odd length `2d+1`.
-
-    Shape and dtype are checked with `ValueError`; finiteness of traced values is checked
-    by `eqx.error_if` where the caller needs it (see `check_finite`).
-    """
-    x = jnp.asarray(x)
-    if x.ndim != 1:
-        raise ValueError(f"`{name}` must be one state of shape (2d+1,), got shape {x.shape}.")
-    if not jnp.issubdtype(x.dtype, jnp.inexact):
-        raise ValueError(
-            f"`{name}` must have a floating dtype (float32 or float64), got {x.dtype}."
-        )
-    got = state_dim(x.shape[0], name=name)
-    if d is not None and got != d:
-        raise ValueError(
-            f"`{name}` must have shape ({2 * d + 1},) for d = {d}, got shape {x.shape}."
-        )
-    return x
-
-
-def check_finite(x: Array, *, name: str = "x") -> Array:
-    """Raise at run time (through `eqx.error_if`) when `x` holds a NaN or an infinity."""
-    import equinox as eqx
-
-    return eqx.error_if(x, ~jnp.all(jnp.isfinite(x)), f"`{name}` contains NaN or inf.")
-
-
 def split(
     x: Float[Array, "*batch D"],
 ) -> tuple[Float[Array, "*batch d"], Float[Array, "*batch d"], Float[Array, "*batch"]]:

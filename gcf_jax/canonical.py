@@ -1,8 +1,8 @@
-"""Canonical coordinates `(q, p, s)` from positions and velocities, and the data normaliser."""
+"""Canonical coordinates `(q, p, s)` from positions and velocities, and start states."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 
 import diffrax
 import equinox as eqx
@@ -10,138 +10,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.interpolate
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike
 
-from ._state import merge, split, state_dim
-
-
-class Normaliser(eqx.Module):
-    """Maps data between the user's units and the normalised units the model works in.
-
-    Positions are scaled by `pos_scale` (never shifted, so the goal stays at the origin) and
-    time by `time_scale`: `q' = a q`, `t' = k t`. Velocities and unit-mass momenta therefore
-    scale by `a / k` and the action `s` (units of `p·q`) by `a² / k`. Under this map the
-    contact form `ds - p·dq` is multiplied by the constant `a² / k`, so contact dynamics in
-    one set of units are contact dynamics in the other.
-
-    `Normaliser.fit` picks `a` so that all positions lie in `[-0.5, 0.5]` (one scale for all
-    components, jointly over the demonstrations) and `k` so that all velocities lie in
-    `[-1, 1]`.
-
-    **Arguments:**
-
-    - `pos_scale`: `a > 0`.
-    - `time_scale`: `k > 0`.
-
-    ```python
-    norm = Normaliser.fit(positions, velocities)
-    x_n = norm.normalise_state(x)      # user units -> model units
-    x = norm.denormalise_state(x_n)    # exact inverse
-    ```
-    """
-
-    pos_scale: Float[Array, ""]
-    time_scale: Float[Array, ""]
-
-    def __init__(self, pos_scale: ArrayLike = 1.0, time_scale: ArrayLike = 1.0):
-        self.pos_scale = jnp.asarray(pos_scale, dtype=jnp.result_type(float))
-        self.time_scale = jnp.asarray(time_scale, dtype=jnp.result_type(float))
-
-    def __check_init__(self):
-        for name in ("pos_scale", "time_scale"):
-            value = getattr(self, name)
-            if not isinstance(value, jnp.ndarray) or value.shape != ():
-                continue
-            try:
-                ok = bool(value > 0) and bool(jnp.isfinite(value))
-            except Exception:  # traced inside a transformation: nothing to check now
-                continue
-            if not ok:
-                raise ValueError(f"`{name}` must be finite and > 0, got {value}.")
-
-    @classmethod
-    def fit(
-        cls,
-        positions: Sequence[ArrayLike],
-        velocities: Sequence[ArrayLike],
-        *,
-        pos_range: float = 0.5,
-        vel_range: float = 1.0,
-    ) -> Normaliser:
-        """Choose the scales from the demonstrations (lists of `(T_i, d)` arrays)."""
-        if len(positions) == 0 or len(positions) != len(velocities):
-            raise ValueError(
-                "`positions` and `velocities` must be non-empty lists of the same length, got "
-                f"{len(positions)} and {len(velocities)}."
-            )
-        qmax = max(float(np.max(np.abs(np.asarray(q)))) for q in positions)
-        vmax = max(float(np.max(np.abs(np.asarray(v)))) for v in velocities)
-        if not (qmax > 0 and np.isfinite(qmax)):
-            raise ValueError(f"`positions` must be finite and not all zero, max |q| = {qmax}.")
-        if not (vmax > 0 and np.isfinite(vmax)):
-            raise ValueError(f"`velocities` must be finite and not all zero, max |v| = {vmax}.")
-        # Storing the scales in the default float dtype rounds them; step them by one ulp
-        # where that rounding would put the extreme sample just outside its range, so the
-        # normalised data lie in [-pos_range, pos_range] and [-vel_range, vel_range] exactly.
-        dtype = np.dtype(jnp.result_type(float))
-
-        def extreme(norm: Normaliser, transform: str, arrays) -> float:
-            return max(float(jnp.max(jnp.abs(getattr(norm, transform)(x)))) for x in arrays)
-
-        a = np.asarray(pos_range / qmax, dtype=dtype)
-        for _ in range(8):
-            if extreme(cls(a, 1.0), "normalise_positions", positions) <= pos_range:
-                break
-            a = np.nextafter(a, dtype.type(0))
-        # v' = a v / k: pick k so that max |v'| = vel_range.
-        k = np.asarray(float(a) * vmax / vel_range, dtype=dtype)
-        for _ in range(8):
-            if extreme(cls(a, k), "normalise_velocities", velocities) <= vel_range:
-                break
-            k = np.nextafter(k, dtype.type(np.inf))
-        return cls(a, k)
-
-    # Scale factors of each quantity.
-    @property
-    def velocity_scale(self) -> Array:
-        return self.pos_scale / self.time_scale
-
-    @property
-    def action_scale(self) -> Array:
-        return self.pos_scale**2 / self.time_scale
-
-    def normalise_time(self, t: ArrayLike) -> Array:
-        return jnp.asarray(t) * self.time_scale
-
-    def denormalise_time(self, t: ArrayLike) -> Array:
-        return jnp.asarray(t) / self.time_scale
-
-    def normalise_positions(self, q: ArrayLike) -> Array:
-        return jnp.asarray(q) * self.pos_scale
-
-    def denormalise_positions(self, q: ArrayLike) -> Array:
-        return jnp.asarray(q) / self.pos_scale
-
-    def normalise_velocities(self, v: ArrayLike) -> Array:
-        return jnp.asarray(v) * self.velocity_scale
-
-    def denormalise_velocities(self, v: ArrayLike) -> Array:
-        return jnp.asarray(v) / self.velocity_scale
-
-    def _state_scales(self, n: int) -> Array:
-        d = state_dim(n, name="x")
-        ones = jnp.ones((d,), dtype=self.pos_scale.dtype)
-        return merge(ones * self.pos_scale, ones * self.velocity_scale, self.action_scale)
-
-    def normalise_state(self, x: Float[ArrayLike, "*batch D"]) -> Float[Array, "*batch D"]:
-        """Canonical state(s) `(q, p, s)` (any leading axes) in user units -> model units."""
-        x = jnp.asarray(x)
-        return x * self._state_scales(x.shape[-1])
-
-    def denormalise_state(self, x: Float[ArrayLike, "*batch D"]) -> Float[Array, "*batch D"]:
-        """Exact inverse of `normalise_state`."""
-        x = jnp.asarray(x)
-        return x / self._state_scales(x.shape[-1])
+from ._normaliser import Normaliser as Normaliser
+from ._state import merge, split
 
 
 _METHODS = ("maupertuis", "hamiltonian", "robot")
@@ -425,3 +297,56 @@ def to_canonical(
 
 
 __all__ = ["Normaliser", "to_canonical"]
+
+
+def start_state(
+    positions: ArrayLike,
+    velocities: ArrayLike | None = None,
+    *,
+    dataset,
+    units: str = "user",
+) -> np.ndarray:
+    """Canonical start states `(q, p, s)` built the way the dataset's states are built.
+
+    A user who starts a skill somewhere has a position (and maybe a velocity), not an
+    action. The dataset's conversion (`to_canonical`) gives every demonstration's first
+    state `p = q̇` (unit mass) and the action `s0` (`dataset.meta["s0"]`, normalised units;
+    0 for data without one): a start gets the same, so it lies on the manifold the model was
+    trained on. Starting at `s = 0` instead puts it off that manifold by the whole range of
+    the data's action.
+
+    **Arguments:**
+
+    - `positions`: `(..., d)` start positions.
+    - `velocities`: `(..., d)` start velocities, or `None` for starts at rest.
+    - `dataset`: the `gcf.data.Dataset` whose conversion the starts follow.
+    - `units`: `"user"` (positions, velocities and the returned states in the data's own
+      units) or `"normalised"` (the model's units, as in `dataset.states`).
+
+    **Returns:** states `(..., 2d+1)`, float32 unless the inputs are float64.
+
+    ```python
+    x0 = gcf.canonical.start_state([12.0, -3.0], dataset=dataset)     # at rest, user units
+    xs = model.predict(x0, ts)
+    ```
+    """
+    if units not in ("user", "normalised"):
+        raise ValueError(f"`units` must be 'user' or 'normalised', got {units!r}.")
+    d = dataset.dim
+    q = np.asarray(positions)
+    dtype = np.float64 if q.dtype == np.float64 else np.float32
+    q = q.astype(dtype)
+    if q.ndim < 1 or q.shape[-1] != d:
+        raise ValueError(f"`positions` must have shape (..., {d}), got {q.shape}.")
+    v = np.zeros_like(q) if velocities is None else np.asarray(velocities, dtype)
+    if v.shape != q.shape:
+        raise ValueError(f"`velocities` must have the shape of `positions` {q.shape}, got {v.shape}.")
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+        raise ValueError("`positions` and `velocities` must be finite.")
+    norm = dataset.normaliser
+    if units == "user":
+        q = np.asarray(norm.normalise_positions(q), dtype)
+        v = np.asarray(norm.normalise_velocities(v), dtype)
+    s = np.full(q.shape[:-1] + (1,), dataset.meta.get("s0", 0.0), dtype)
+    x = np.concatenate([q, v, s], axis=-1)
+    return np.asarray(norm.denormalise_state(x), dtype) if units == "user" else x

@@ -1,4 +1,4 @@
-"""The `gcf` command: demo, train, evaluate, predict."""
+"""The `gcf` command: argument parsing and printing; the recipes live in `gcf_jax.recipes`."""
 
 from __future__ import annotations
 
@@ -6,113 +6,23 @@ import argparse
 import json
 import pathlib
 import sys
-import time
 
 import numpy as np
 
-DEMO_DATASET = "lasa:Leaf_2"
+def _start(args, dataset):
+    """The start state of `--demo I` or `--start Q... [--velocity V...]`, in user units."""
+    from .canonical import start_state
 
-
-def load_dataset(spec: str, *, root: str | None = None):
-    """A dataset from a spec: `lasa:NAME`, `digilets:SYMBOL[:PARTICIPANT]`, `spring_mesh`,
-    `quantum`, `damped_oscillator`, `coupled_system[:D]`."""
-    from . import data
-
-    kind, _, rest = spec.partition(":")
-    if kind == "lasa":
-        return data.lasa(rest or "Leaf_2")
-    if kind == "digilets":
-        symbol, _, participant = rest.partition(":")
-        if not symbol:
-            raise ValueError(f"dataset spec {spec!r}: expected digilets:SYMBOL[:PARTICIPANT].")
-        kwargs = {"participant": int(participant) if participant.isdigit() and len(participant) < 3 else participant} if participant else {}
-        return data.digilets(symbol, root=root, **kwargs)
-    if kind in ("spring_mesh", "quantum", "damped_oscillator") and not rest:
-        return getattr(data, kind)()
-    if kind == "coupled_system":
-        return data.coupled_system(int(rest or 2))
-    raise ValueError(
-        f"unknown dataset spec {spec!r}; expected lasa:NAME, digilets:SYMBOL[:PARTICIPANT], "
-        "spring_mesh, quantum, damped_oscillator or coupled_system[:D]."
-    )
-
-
-def demo_config(epochs: int | None = None, seed: int = 0):
-    """The training budget of `gcf demo` (and of the benchmarks that reproduce it)."""
-    from ._train import TrainConfig
-
-    return TrainConfig(
-        epochs=epochs or DEMO_EPOCHS,
-        lr=DEMO_LR,
-        horizon=DEMO_HORIZON,
-        horizon_epochs=DEMO_HORIZON_EPOCHS,
-        chunk=25,
-        seed=seed,
-        decoders=DEMO_DECODERS,
-        keep_best=True,
-        **DEMO_WEIGHTS,
-    )
-
-
-# The demo's schedule (benchmarks/lasa_fit.py measures it; the weights are explained in
-# docs/guide.md, "Fitting demonstrations").
-DEMO_EPOCHS = 600
-DEMO_LR = 1e-2
-DEMO_HORIZON = None
-DEMO_HORIZON_EPOCHS = 0
-# Position errors weigh most: demonstrations pass the same place at different speeds, and
-# with eq. 10's equal weights the momentum error dominates and DTWD worsens as the loss falls.
-DEMO_WEIGHTS = dict(w_z=0.0, w_p=0.01, w_s=0.1, w_goal=0.1)
-# Every member decodes the latent trajectory from the mean encoding, as `predict` does
-# (`TrainConfig.decoders`): on Leaf_2 it learns far faster than Algorithm 2's drawn decoders.
-DEMO_DECODERS = "all"
-# The paper's H_B on a doubled clock: a demonstration then lasts long enough for the latent
-# state to near its attractor, so rollouts that run past the data settle at the goal.
-DEMO_MODEL = dict(
-    ensemble=5, num_flows=12, features=200, shared_features=False, latent_rate=2.0,
-    latent_damping=1.0,
-)
-
-
-def _train(spec, out, *, epochs, ensemble, seed, model_kwargs=None, config=None, root=None):
-    import jax.random as jr
-
-    from ._model import GCF
-    from ._train import fit
-
-    dataset = load_dataset(spec, root=root)
-    kwargs = {**DEMO_MODEL, **(model_kwargs or {})}
-    if ensemble is not None:
-        kwargs["ensemble"] = ensemble
-    model = GCF(dataset.dim, key=jr.key(seed), **kwargs)
-    config = config or demo_config(epochs, seed)
-    t0 = time.perf_counter()
-    model, history = fit(model, dataset, config)
-    seconds = time.perf_counter() - t0
-    out = save_run(out, model, spec, root=root)
-    (out / "history.json").write_text(json.dumps({**history, "seconds": seconds}))
-    return model, dataset, history, seconds
-
-
-def save_run(out, model, spec: str, *, root: str | None = None) -> pathlib.Path:
-    """Save `model` and the spec of its dataset to `out`, as `gcf train` does, so that
-    `gcf evaluate/predict/rollout out` find both."""
-    from ._train import save
-
-    out = save(out, model)
-    (out / "dataset.json").write_text(json.dumps({"spec": spec, "root": root}))
-    return out
-
-
-def _load_run(directory):
-    from ._train import load
-
-    directory = pathlib.Path(directory)
-    info_path = directory / "dataset.json"
-    if not info_path.exists():
-        raise SystemExit(f"error: {directory} has no dataset.json: not a `gcf train` output.")
-    info = json.loads(info_path.read_text())
-    return load(directory), load_dataset(info["spec"], root=info.get("root"))
+    d = dataset.dim
+    if args.demo is not None:
+        if not 0 <= args.demo < len(dataset):
+            raise SystemExit(f"error: --demo must be in [0, {len(dataset)}), got {args.demo}.")
+        return np.asarray(dataset.normaliser.denormalise_state(dataset.states[args.demo][0]))
+    if args.start is None or len(args.start) != d:
+        raise SystemExit(f"error: give --demo I or --start with {d} positions (data units).")
+    if args.velocity is not None and len(args.velocity) != d:
+        raise SystemExit(f"error: --velocity takes {d} components (data units), got {len(args.velocity)}.")
+    return start_state(np.asarray(args.start), args.velocity, dataset=dataset)
 
 
 def _print_evaluation(result):
@@ -133,13 +43,13 @@ def cmd_demo(args):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ._evaluate import evaluate, grid_finite, uncertainty_contrast
+    from .evaluate import evaluate, grid_finite, uncertainty_contrast
     from .plot import plot_model
+    from .recipes import DEMO_DATASET, configuration, train_run
 
-    print(f"Training a GCF ensemble on {DEMO_DATASET} ({args.epochs or DEMO_EPOCHS} epochs)...")
-    model, dataset, history, seconds = _train(
-        DEMO_DATASET, args.out, epochs=args.epochs, ensemble=None, seed=args.seed
-    )
+    config = configuration("demo", epochs=args.epochs, seed=args.seed)
+    print(f"Training a GCF ensemble on {DEMO_DATASET} ({config.epochs} epochs)...")
+    model, dataset, history, seconds = train_run(DEMO_DATASET, args.out, config=config, seed=args.seed)
     print(f"trained in {seconds:.0f} s, final loss {history['loss'][-1]:.4g}")
     result = evaluate(model, dataset)
     _print_evaluation(result)
@@ -164,41 +74,33 @@ def cmd_demo(args):
 
 
 def cmd_train(args):
-    import dataclasses
+    from .recipes import configuration, replace, train_run
 
-    config = dataclasses.replace(
-        demo_config(args.epochs, args.seed),
-        lr=args.lr,
-        horizon=args.horizon,
-        horizon_epochs=args.horizon_epochs,
-        w_z=args.w_z,
-        w_p=args.w_p,
-        w_goal=args.w_goal,
-        decoders=args.decoders,
-        chunk=50,
-    )
+    config = replace(
+        configuration(args.config, epochs=args.epochs, seed=args.seed),
+        lr=args.lr, horizon=args.horizon, horizon_epochs=args.horizon_epochs, w_z=args.w_z,
+        w_p=args.w_p, w_goal=args.w_goal, decoders=args.decoders,
+    )  # fmt: skip
     given = dict(
-        num_flows=args.flows, features=args.features,
-        latent_damping=args.latent_damping, latent_rate=args.latent_rate,
-    )
+        ensemble=args.ensemble, num_flows=args.flows, features=args.features,
+        latent_rate=args.latent_rate,
+    )  # fmt: skip
+    if args.latent_damping is not None:
+        from .hamiltonians import Damped
+
+        given["latent"] = Damped(args.latent_damping)
     model_kwargs = {k: v for k, v in given.items() if v is not None}
-    _, _, history, seconds = _train(
-        args.dataset,
-        args.out,
-        epochs=args.epochs,
-        ensemble=args.ensemble,
-        seed=args.seed,
-        model_kwargs=model_kwargs,
-        config=config,
-        root=args.root,
+    _, _, history, seconds = train_run(
+        args.dataset, args.out, config=config, seed=args.seed, root=args.root, **model_kwargs
     )
     print(f"trained in {seconds:.0f} s, final loss {history['loss'][-1]:.4g}; saved to {args.out}")
 
 
 def cmd_evaluate(args):
-    from ._evaluate import evaluate
+    from .evaluate import evaluate
+    from .recipes import load_run
 
-    model, dataset = _load_run(args.dir)
+    model, dataset = load_run(args.dir)
     result = evaluate(model, dataset, grid=args.grid)
     if args.json:
         json.dump(result, sys.stdout)
@@ -210,16 +112,11 @@ def cmd_evaluate(args):
 def cmd_predict(args):
     import jax.numpy as jnp
 
-    model, dataset = _load_run(args.dir)
+    from .recipes import load_run
+
+    model, dataset = load_run(args.dir)
     d = model.d
-    if args.demo is not None:
-        if not 0 <= args.demo < len(dataset):
-            raise SystemExit(f"error: --demo must be in [0, {len(dataset)}), got {args.demo}.")
-        x0 = dataset.normaliser.denormalise_state(dataset.states[args.demo][0])
-    else:
-        if args.start is None or len(args.start) != d:
-            raise SystemExit(f"error: give --demo I or --start with {d} positions (data units).")
-        x0 = jnp.concatenate([jnp.asarray(args.start), jnp.zeros(d + 1)])
+    x0 = _start(args, dataset)
     duration = args.duration
     if duration is None:
         duration = max(float(dataset.normaliser.denormalise_time(t[-1] - t[0])) for t in dataset.times)
@@ -239,18 +136,12 @@ def cmd_rollout(args):
     import jax.random as jr
 
     from . import control
+    from .recipes import load_run
 
-    model, dataset = _load_run(args.dir)
+    model, dataset = load_run(args.dir)
     d = model.d
     norm = dataset.normaliser
-    if args.demo is not None:
-        if not 0 <= args.demo < len(dataset):
-            raise SystemExit(f"error: --demo must be in [0, {len(dataset)}), got {args.demo}.")
-        x0 = jnp.asarray(dataset.states[args.demo][0])
-    else:
-        if args.start is None or len(args.start) != d:
-            raise SystemExit(f"error: give --demo I or --start with {d} positions (data units).")
-        x0 = norm.normalise_state(jnp.concatenate([jnp.asarray(args.start), jnp.zeros(d + 1)]))
+    x0 = norm.normalise_state(jnp.asarray(_start(args, dataset)))
     dt = float(np.mean(np.diff(dataset.times[0])))
     config = control.ControlConfig(
         horizon=args.horizon, dt=dt, iterations=args.iterations, cost_stride=args.stride,
@@ -298,7 +189,10 @@ def cmd_rollout(args):
 
 
 def main(argv=None):
-    from ._train import DECODERS
+    from ._loss import DECODERS
+    from .recipes import CONFIGURATIONS, DEMO_DATASET, DEMO_EPOCHS, DEMO_MODEL, configuration
+
+    demo = configuration("demo")
 
     parser = argparse.ArgumentParser(prog="gcf", description="Geometric Contact Flows.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -312,24 +206,28 @@ def main(argv=None):
     p = sub.add_parser("train", help="train a GCF ensemble on a dataset")
     p.add_argument("--dataset", default=DEMO_DATASET, help="lasa:NAME, digilets:SYMBOL[:P], ...")
     p.add_argument("--out", required=True)
-    p.add_argument("--epochs", type=int, default=DEMO_EPOCHS)
+    p.add_argument("--epochs", type=int, default=None, help=f"epochs (default {DEMO_EPOCHS})")
     p.add_argument("--ensemble", type=int, default=None)
     p.add_argument("--flows", type=int, default=None, help="flows per member (default 12)")
     p.add_argument("--features", type=int, default=None, help="RFF features (default 200)")
-    p.add_argument("--lr", type=float, default=DEMO_LR)
-    p.add_argument("--horizon", type=int, default=DEMO_HORIZON)
-    p.add_argument("--horizon-epochs", type=int, default=DEMO_HORIZON_EPOCHS)
-    p.add_argument("--w-z", type=float, default=DEMO_WEIGHTS["w_z"], help="latent weight in eq. 10")
-    p.add_argument("--w-p", type=float, default=DEMO_WEIGHTS["w_p"], help="momentum weight in eq. 10")
     p.add_argument(
-        "--w-goal", type=float, default=DEMO_WEIGHTS["w_goal"],
-        help="attractor-at-goal weight (0 for data that do not end at rest)",
+        "--config", choices=CONFIGURATIONS, default="demo",
+        help="named training configuration (gcf_jax.recipes.configuration; default demo)",
+    )
+    p.add_argument("--lr", type=float, default=None, help=f"learning rate (default {demo.lr})")
+    p.add_argument("--horizon", type=int, default=None, help="shooting horizon in steps (default: whole)")
+    p.add_argument("--horizon-epochs", type=int, default=None, help="epochs to grow the horizon")
+    p.add_argument("--w-z", type=float, default=None, help=f"latent weight in eq. 10 (default {demo.w_z})")
+    p.add_argument("--w-p", type=float, default=None, help=f"momentum weight in eq. 10 (default {demo.w_p})")
+    p.add_argument(
+        "--w-goal", type=float, default=None,
+        help=f"attractor-at-goal weight (default {demo.w_goal}; 0 for data that do not end at rest)",
     )
     p.add_argument(
-        "--decoders", choices=DECODERS, default=DEMO_DECODERS,
-        help=f"ensemble training (TrainConfig.decoders; default {DEMO_DECODERS})",
+        "--decoders", choices=DECODERS, default=None,
+        help=f"ensemble training (TrainConfig.decoders; default {demo.decoders})",
     )
-    p.add_argument("--latent-damping", type=float, default=None, help=f"default {DEMO_MODEL['latent_damping']}")
+    p.add_argument("--latent-damping", type=float, default=None, help="gamma of the damped latent (default 1)")
     p.add_argument("--latent-rate", type=float, default=None, help=f"default {DEMO_MODEL['latent_rate']}")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--root", default=None, help="DigiLeTs directory (or GCF_DIGILETS_DIR)")
@@ -345,6 +243,7 @@ def main(argv=None):
     p.add_argument("dir")
     p.add_argument("--demo", type=int, default=None, help="start at demonstration I's first state")
     p.add_argument("--start", type=float, nargs="+", help="start positions (data units)")
+    p.add_argument("--velocity", type=float, nargs="+", help="start velocity (data units; default at rest)")
     p.add_argument("--duration", type=float, default=None, help="data time units")
     p.add_argument("--steps", type=int, default=200)
     p.add_argument("--out", default=None, help="CSV file for the trajectory")
@@ -354,6 +253,7 @@ def main(argv=None):
     p.add_argument("dir")
     p.add_argument("--demo", type=int, default=None, help="start at demonstration I's first state")
     p.add_argument("--start", type=float, nargs="+", help="start positions (data units)")
+    p.add_argument("--velocity", type=float, nargs="+", help="start velocity (data units; default at rest)")
     p.add_argument("--steps", type=int, default=300)
     p.add_argument("--horizon", type=int, default=16, help="plan length in data samples")
     p.add_argument("--iterations", type=int, default=2, help="optimiser steps per sample")

@@ -18,6 +18,8 @@ import jax.numpy as jnp
 import jax.random as jr
 from jaxtyping import Array, Float, PRNGKeyArray, PyTree
 
+from ._checks import check_count, check_positive
+
 # ----------------------------------------------------------------------------- freezing
 
 
@@ -122,18 +124,6 @@ def cos_sin(theta: Array, trig: Trig = "auto") -> tuple[Array, Array]:
     return jnp.cos(theta), jnp.sin(theta)
 
 
-def _check_positive(**kwargs):
-    for name, value in kwargs.items():
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise ValueError(f"`{name}` must be a finite number > 0, got {value!r}.")
-
-
-def _check_count(**kwargs):
-    for name, value in kwargs.items():
-        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-            raise ValueError(f"`{name}` must be a positive int, got {value!r}.")
-
-
 # ----------------------------------------------------------------------------- networks
 
 
@@ -194,8 +184,8 @@ class RFF(AbstractScalarNet):
         trig: str = "auto",  # a `Trig`; plain `str` so a bad value gets our ValueError
         key: PRNGKeyArray,
     ):
-        _check_count(in_dim=in_dim, features=features)
-        _check_positive(bandwidth=bandwidth, bound=bound)
+        check_count(in_dim=in_dim, features=features)
+        check_positive(bandwidth=bandwidth, bound=bound)
         if not (isinstance(init_scale, (int, float)) and init_scale >= 0):
             raise ValueError(f"`init_scale` must be a number >= 0, got {init_scale!r}.")
         if trig not in ("auto", "native", "poly"):
@@ -257,8 +247,8 @@ class RBF(AbstractScalarNet):
         init_scale: float = 0.1,
         key: PRNGKeyArray,
     ):
-        _check_count(in_dim=in_dim, features=features)
-        _check_positive(bandwidth=bandwidth, bound=bound, radius=radius)
+        check_count(in_dim=in_dim, features=features)
+        check_positive(bandwidth=bandwidth, bound=bound, radius=radius)
         k_c, k_w = jr.split(key)
         self.centres = Frozen(jr.uniform(k_c, (features, in_dim), minval=-radius, maxval=radius))
         self.weight = init_scale * jr.normal(k_w, (features,))
@@ -300,8 +290,8 @@ class MLP(AbstractScalarNet):
         init_scale: float = 0.1,
         key: PRNGKeyArray,
     ):
-        _check_count(in_dim=in_dim, width=width, depth=depth)
-        _check_positive(bound=bound)
+        check_count(in_dim=in_dim, width=width, depth=depth)
+        check_positive(bound=bound)
         mlp = eqx.nn.MLP(in_dim, "scalar", width, depth, activation=jnp.tanh, key=key)
         # Small last layer: the flows start near (not at) the identity, as with RFF.
         last = mlp.layers[-1]

@@ -121,7 +121,7 @@ def plot_model(model, dataset, ax=None, *, reproductions=None, grid: int = 60, m
     """
     import jax.numpy as jnp
 
-    from ._evaluate import _sigma_x_many, reproductions as _reproductions
+    from .evaluate import reproductions as reproduce, sigma_x_many
 
     if dataset.dim != 2:
         raise ValueError(f"`dataset` must be planar (d = 2) for plot_model, got d = {dataset.dim}.")
@@ -131,11 +131,11 @@ def plot_model(model, dataset, ax=None, *, reproductions=None, grid: int = 60, m
     gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], grid), np.linspace(lo[1], hi[1], grid))
     q = np.stack([gx.ravel(), gy.ravel()], 1)
     states = np.concatenate([q, np.zeros_like(q), np.zeros((len(q), 1))], 1).astype(np.float32)
-    sigma = np.asarray(_sigma_x_many(model, jnp.asarray(states))).reshape(grid, grid)
+    sigma = np.asarray(sigma_x_many(model, jnp.asarray(states))).reshape(grid, grid)
     mesh = ax.pcolormesh(gx, gy, np.log10(sigma + 1e-12), cmap="magma_r", shading="auto")
     ax.figure.colorbar(mesh, ax=ax, label=r"$\log_{10}\,\sigma_x$")
     plot_trajectories(ax, dataset.positions, start=False, color="0.5", lw=2.0, label="data")
-    reps = _reproductions(model, dataset) if reproductions is None else reproductions
+    reps = reproduce(model, dataset) if reproductions is None else reproductions
     plot_trajectories(ax, [r[:, :2] for r in reps], color="C0", lw=1.2, label="GCF")
     ax.plot(0.0, 0.0, "k*", ms=8)
     ax.set(xlabel="x", ylabel="y", xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]))

@@ -1,9 +1,14 @@
-"""Small helpers shared by the tests."""
+"""Small helpers shared by the tests: comparisons and makers of data."""
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import jax.random as jr
 import numpy as np
+
+import gcf_jax as gcf
+from gcf_jax.canonical import Normaliser
+from gcf_jax.data import Dataset
 
 
 def tree_allclose(x, y, *, rtol=1e-5, atol=1e-8) -> bool:
@@ -34,3 +39,26 @@ def central_difference(f, x, eps):
         e[i] = eps
         out[i] = (float(f(jnp.asarray(x + e))) - float(f(jnp.asarray(x - e)))) / (2 * eps)
     return out
+
+
+def synthetic(num=4, T=60, seed=0) -> tuple[Dataset, "gcf.Contactomorphism"]:
+    """Demonstrations that are the image of the damped latent flow under a known map."""
+    truth = gcf.Contactomorphism(2, num_flows=2, features=16, key=jr.key(100 + seed))
+    ts = jnp.linspace(0.0, 3.0, T)
+    angles = jnp.linspace(0.3, 2.0, num)
+    z0s = jnp.stack(
+        [0.4 * jnp.cos(angles), 0.4 * jnp.sin(angles), jnp.zeros(num), jnp.zeros(num), jnp.zeros(num)],
+        axis=1,
+    )
+    zs = jax.vmap(lambda z0: gcf.integrate(gcf.hamiltonians.damped, z0, ts, solver="splitting"))(z0s)
+    xs = np.asarray(jax.vmap(jax.vmap(truth.inverse_unchecked))(zs))
+    t = np.asarray(ts)
+    dataset = Dataset(
+        name="synthetic",
+        times=[t] * num,
+        positions=[x[:, :2] for x in xs],
+        velocities=[np.gradient(x[:, :2], t, axis=0) for x in xs],
+        states=list(xs),
+        normaliser=Normaliser(),
+    )
+    return dataset, truth

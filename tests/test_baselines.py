@@ -69,7 +69,7 @@ def test_bad_inputs(dataset, key):
         field.predict_normalised(jnp.ones(5), jnp.linspace(0, 1, 3))  # d = 2, model has 1
     with pytest.raises(ValueError, match="ts"):
         field.predict_normalised(jnp.ones(3), jnp.ones((2, 2)))
-    with pytest.raises(ValueError, match="dim"):
+    with pytest.raises(ValueError, match="dataset.* d = 1, the model has d = 2"):
         fit_mlp(MLPField(2, key=key), dataset, epochs=1)
     with pytest.raises(ValueError, match="model"):
         fit_mlp(gcf.GCF(1, ensemble=1, num_flows=1, features=4, key=key), dataset, epochs=1)

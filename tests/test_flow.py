@@ -17,8 +17,8 @@ def to64(tree):
 @eqx.filter_jit
 def map_and_round_trip(phi, xs):
     """`(phi(x), phi^{-1}(phi(x)))` for a batch, by the unchecked private maps."""
-    zs = jax.vmap(phi._forward)(xs)
-    return zs, jax.vmap(phi._inverse)(zs)
+    zs = jax.vmap(phi.forward_unchecked)(xs)
+    return zs, jax.vmap(phi.inverse_unchecked)(zs)
 
 
 @eqx.filter_jit
@@ -233,9 +233,9 @@ def test_sub_flow_is_exact_flow_of_its_hamiltonian(keep, x64, getkey):
 def test_contact_at_paper_size(paper_rolled, fstep, x64):
     phi = to64(paper_rolled[fstep])
     xs = _states(jr.key(4), 4, radius=2.0)
-    res = eqx.filter_jit(jax.vmap(lambda x: gcf.contact_residual(phi._forward, x)))(xs)
+    res = eqx.filter_jit(jax.vmap(lambda x: gcf.contact_residual(phi.forward_unchecked, x)))(xs)
     assert float(jnp.max(res)) <= 1e-10
-    a, r_q, r_p = eqx.filter_jit(jax.vmap(lambda x: gcf.contact_conditions(phi._forward, x)))(xs)
+    a, r_q, r_p = eqx.filter_jit(jax.vmap(lambda x: gcf.contact_conditions(phi.forward_unchecked, x)))(xs)
     assert float(jnp.max(jnp.abs(r_q))) <= 1e-10 and float(jnp.max(jnp.abs(r_p))) <= 1e-10
     assert float(jnp.min(jnp.abs(a))) > 0.1
     # The conformal factor: each F-step rescales the contact form by exp(-F tau) (exact)

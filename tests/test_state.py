@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import gcf_jax as gcf
-from gcf_jax._state import check_finite, check_state, state_dim
+from gcf_jax._checks import check_finite, check_state
+from gcf_jax._state import state_dim
 
 
 @pytest.mark.parametrize("d", [1, 2, 5])

@@ -13,39 +13,15 @@ import pytest
 import gcf_jax as gcf
 from gcf_jax import _flow, _train
 from gcf_jax.canonical import Normaliser
-from gcf_jax.data import Dataset
 
-from helpers import tree_allclose
+from helpers import synthetic, tree_allclose
 
 TOY = dict(ensemble=2, num_flows=2, features=16)
 
 
-def _synthetic(num=4, T=60, seed=0) -> tuple[Dataset, gcf.Contactomorphism]:
-    """Demonstrations that are the image of the damped latent flow under a known map."""
-    truth = gcf.Contactomorphism(2, num_flows=2, features=16, key=jr.key(100 + seed))
-    ts = jnp.linspace(0.0, 3.0, T)
-    angles = jnp.linspace(0.3, 2.0, num)
-    z0s = jnp.stack(
-        [0.4 * jnp.cos(angles), 0.4 * jnp.sin(angles), jnp.zeros(num), jnp.zeros(num), jnp.zeros(num)],
-        axis=1,
-    )
-    zs = jax.vmap(lambda z0: gcf.integrate(gcf.hamiltonians.damped, z0, ts, solver="splitting"))(z0s)
-    xs = np.asarray(jax.vmap(jax.vmap(truth._inverse))(zs))
-    t = np.asarray(ts)
-    dataset = Dataset(
-        name="synthetic",
-        times=[t] * num,
-        positions=[x[:, :2] for x in xs],
-        velocities=[np.gradient(x[:, :2], t, axis=0) for x in xs],
-        states=list(xs),
-        normaliser=Normaliser(),
-    )
-    return dataset, truth
-
-
 @pytest.fixture(scope="module")
 def data():
-    return _synthetic()[0]
+    return synthetic()[0]
 
 
 @pytest.fixture(scope="module")
@@ -53,10 +29,17 @@ def trained(data, tmp_path_factory):
     """One toy run shared by the tests below, with a checkpoint half way."""
     model = gcf.GCF(2, key=jr.key(0), **TOY)
     config = gcf.TrainConfig(epochs=120, chunk=20, lr=1e-2, progress=False)
-    before = _train.TRACE_COUNT["chunk"]
-    fitted, history = gcf.fit(model, data, config)
-    traces = _train.TRACE_COUNT["chunk"] - before
-    return model, fitted, history, traces, config
+    # Count the traces of the compiled chunk: wrap the function that `fit` compiles.
+    traces = {"n": 0}
+
+    def counted(*args):
+        traces["n"] += 1
+        return _train.train_chunk(*args)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(_train, "_run_chunk", eqx.filter_jit(counted))
+        fitted, history = gcf.fit(model, data, config)
+    return model, fitted, history, traces["n"], config
 
 
 def test_loss_falls(trained):
@@ -98,8 +81,8 @@ def test_part_weights_and_goal_term(data):
     assert np.isclose(loss(w_goal=2.0) - loss(), 2.0 * expected, rtol=1e-4)
     config = gcf.TrainConfig(epochs=60, chunk=30, lr=1e-2, w_goal=1.0, progress=False)
     fitted, _ = gcf.fit(model, data, config)
-    after = _train._goal_loss(fitted, batch)
-    assert float(after) < 0.5 * float(_train._goal_loss(model, batch))
+    after = gcf.goal_loss(fitted, batch)
+    assert float(after) < 0.5 * float(gcf.goal_loss(model, batch))
 
 
 def test_all_decoders_follow_the_prediction(data):

@@ -1,3 +1,3 @@
-"""Baselines the paper compares GCF with."""
+"""Baselines the paper compares GCF with, trained by the same `gcf.fit`."""
 
-from .mlp import MLPField as MLPField, fit_mlp as fit_mlp, mlp_loss as mlp_loss
+from .mlp import MLPField as MLPField, MLPLoss as MLPLoss, fit_mlp as fit_mlp

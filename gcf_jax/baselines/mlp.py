@@ -8,21 +8,21 @@ away from the demonstrations it extrapolates however its weights happen to extra
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
-import time
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import jax.random as jr
-import numpy as np
 import optax
 from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 
-from .._state import check_state
-from .._train import Batch, make_batch
-from ..nn import _check_count
+from .._batch import Batch
+from .._checks import check_count, check_positive, check_state, check_type
+from .._integrate import rk4, shooting_rollout
+from .._loss import default_loss
+from .._train import TrainConfig, fit
 
 
 class MLPField(eqx.Module):
@@ -49,7 +49,7 @@ class MLPField(eqx.Module):
 
     # Unannotated counts, so that a bad one reaches `_check_count`'s ValueError.
     def __init__(self, dim, *, width=64, depth=3, key: PRNGKeyArray):
-        _check_count(dim=dim, width=width, depth=depth)
+        check_count(dim=dim, width=width, depth=depth)
         D = 2 * dim + 1
         mlp = eqx.nn.MLP(D, D, width, depth, activation=jnp.tanh, key=key)
         # A small last layer starts the field near zero, so the first rollouts through
@@ -61,13 +61,13 @@ class MLPField(eqx.Module):
         """The vector field at one normalised state."""
         return self.mlp(x)
 
+    @property
+    def d(self) -> int:
+        return self.dim
+
     def step(self, x: Float[Array, " D"], dt) -> Float[Array, " D"]:
         """One RK4 step of size `dt` (normalised time)."""
-        k1 = self(x)
-        k2 = self(x + 0.5 * dt * k1)
-        k3 = self(x + 0.5 * dt * k2)
-        k4 = self(x + dt * k3)
-        return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return rk4(self, x, dt)
 
     def rollout(self, x0: Float[Array, " D"], dts: Float[Array, " S"]) -> Float[Array, "S+1 D"]:
         """States after each step in `dts`, first row `x0`."""
@@ -105,50 +105,29 @@ class MLPField(eqx.Module):
 # ---------------------------------------------------------------------------- training
 
 
-def _shooting_rollout(field: MLPField, states, dts, horizon):
-    """Rollout from `states[0]`, restarted from the data every `horizon` steps."""
-    T = states.shape[0]
-    restart = (jnp.arange(1, T) % horizon) == 0
+@dataclasses.dataclass(frozen=True)
+class MLPLoss:
+    """Mean squared state error of the field's rollouts over the unmasked states of a batch
+    (multiple shooting with `horizon`), as a training loss of `gcf.fit`."""
 
-    def body(x, inputs):
-        dt, data, r = inputs
-        x = jnp.where(r, data, field.step(x, dt))
-        return x, x
+    def __call__(self, field: MLPField, batch: Batch, key, horizon) -> Float[Array, ""]:
+        del key  # deterministic
+        horizon = batch.states.shape[1] if horizon is None else horizon
+        roll = lambda x, dt: shooting_rollout(field.step, x, dt, horizon)
+        xs = jax.vmap(roll)(batch.states, batch.dts)
+        err = jnp.sum((xs - batch.states) ** 2, axis=-1)
+        return jnp.sum(jnp.where(batch.mask, err, 0.0)) / jnp.sum(batch.mask)
 
-    _, xs = jax.lax.scan(body, states[0], (dts, states[1:], restart))
-    return jnp.concatenate([states[:1], xs], axis=0)
 
-
-def mlp_loss(field: MLPField, batch: Batch, horizon) -> Float[Array, ""]:
-    """Mean squared state error of the rollouts over the unmasked states of the batch."""
-    xs = jax.vmap(lambda x, dt: _shooting_rollout(field, x, dt, horizon))(batch.states, batch.dts)
-    err = jnp.sum((xs - batch.states) ** 2, axis=-1)
-    return jnp.sum(jnp.where(batch.mask, err, 0.0)) / jnp.sum(batch.mask)
+@default_loss.register
+def _(model: MLPField, config) -> MLPLoss:
+    return MLPLoss()
 
 
 @functools.lru_cache(maxsize=None)
 def _optimizer(lr: float, clip: float) -> optax.GradientTransformation:
-    # Cached so that runs with the same settings hand `_run_chunk` the same (static) object
-    # and share its compilation.
+    # Cached so that runs with the same settings share one compilation of the training step.
     return optax.chain(optax.clip_by_global_norm(clip), optax.adam(lr))
-
-
-@eqx.filter_jit
-def _run_chunk(params, static, opt_state, epoch, batch, horizon, epochs, optimizer, length: int):
-    def one(carry, _):
-        params, opt_state, epoch = carry
-        loss_fn = lambda p: mlp_loss(eqx.combine(p, static), batch, horizon)
-        loss, grads = eqx.filter_value_and_grad(loss_fn)(params)
-        updates, new_opt = optimizer.update(grads, opt_state, params)
-        new_params = eqx.apply_updates(params, updates)
-        # Epochs past `epochs` (the tail of the last chunk) and non-finite steps change
-        # nothing, so every chunk has one length and nothing recompiles.
-        ok = jnp.isfinite(loss) & (epoch < epochs)
-        keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, old)
-        carry = (keep(new_params, params), keep(new_opt, opt_state), epoch + (epoch < epochs))
-        return carry, loss
-
-    return jax.lax.scan(one, (params, opt_state, epoch), None, length=length)
 
 
 def fit_mlp(
@@ -165,9 +144,9 @@ def fit_mlp(
     # Arguments unannotated: they are validated here, with ValueErrors that name them.
     """Fit an `MLPField` to a dataset's trajectories by Adam through the RK4 rollouts.
 
-    Full batch, like `gcf.fit`: every epoch rolls out every demonstration from its first
-    state and scores the whole rollout against the data (padded and masked by
-    `gcf.make_batch`). Epochs run `chunk` at a time in one compiled `lax.scan`.
+    `gcf.fit` with the field's loss (`MLPLoss`) and plain Adam with gradient clipping: full
+    batch, every epoch rolls out every demonstration from its first state and scores the
+    whole rollout against the data; non-finite steps are skipped.
 
     **Arguments:**
 
@@ -179,46 +158,16 @@ def fit_mlp(
       shooting); `None` rolls out whole trajectories.
     - `chunk`: epochs per compiled call; `progress`: show a tqdm bar.
 
-    **Returns:** `(model, history)`; `history["loss"]` per epoch, `history["time"]` the
-    wall-clock seconds at the end of each chunk.
+    **Returns:** `(model, history)` as `gcf.fit`'s.
 
     ```python
     field, history = gcf.baselines.fit_mlp(MLPField(1, key=jr.key(0)), ds, epochs=500)
     ```
     """
-    from tqdm.auto import tqdm
-
-    if not isinstance(model, MLPField):
-        raise ValueError(f"`model` must be a gcf.baselines.MLPField, got {type(model).__name__}.")
-    if dataset.dim != model.dim:
-        raise ValueError(f"`dataset` has d = {dataset.dim}, the model has dim = {model.dim}.")
-    _check_count(epochs=epochs, chunk=chunk)
-    for name, value in (("lr", lr), ("clip", clip)):
-        if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
-            raise ValueError(f"`{name}` must be a finite number > 0, got {value!r}.")
-    if horizon is not None:
-        _check_count(horizon=horizon)
-    batch = make_batch(dataset.states, dataset.times)
-    length = int(batch.states.shape[1])
-    optimizer = _optimizer(float(lr), float(clip))
-    params, static = eqx.partition(model, eqx.is_inexact_array)
-    opt_state = optimizer.init(params)
-    epoch = jnp.zeros((), jnp.int32)
-    h = jnp.asarray(length if horizon is None else min(horizon, length), jnp.int32)
-    history = {"loss": [], "time": []}
-    t0 = time.perf_counter()
-    bar = tqdm(total=epochs, disable=not progress, desc="fit_mlp")
-    done = 0
-    while done < epochs:
-        (params, opt_state, epoch), loss = _run_chunk(
-            params, static, opt_state, epoch, batch, h, jnp.asarray(epochs, jnp.int32),
-            optimizer, chunk,
-        )  # fmt: skip
-        run = min(chunk, epochs - done)
-        history["loss"] += [float(v) for v in np.asarray(loss)[:run]]
-        history["time"].append(time.perf_counter() - t0)
-        done += run
-        bar.update(run)
-        bar.set_postfix(loss=f"{history['loss'][-1]:.3g}")
-    bar.close()
-    return eqx.combine(params, static), history
+    check_type("model", model, MLPField, "gcf.baselines.MLPField")
+    check_positive(lr=lr, clip=clip)
+    config = TrainConfig(
+        epochs=epochs, lr=lr, clip=clip, max_loss=math.inf, horizon=horizon,
+        horizon_final=horizon, chunk=chunk, progress=progress,
+    )  # fmt: skip
+    return fit(model, dataset, config, loss=MLPLoss(), optimizer=_optimizer(float(lr), float(clip)))

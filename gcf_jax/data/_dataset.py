@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from ..canonical import Normaliser
+from .._normaliser import Normaliser
 
 
 @dataclasses.dataclass(frozen=True)

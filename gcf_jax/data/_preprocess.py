@@ -13,7 +13,8 @@ from collections.abc import Sequence
 import numpy as np
 import scipy.signal
 
-from ..canonical import Normaliser, to_canonical
+from .._normaliser import Normaliser
+from ..canonical import to_canonical
 from ._dataset import Dataset
 
 

@@ -15,7 +15,7 @@ from jaxtyping import Array, Float
 from .._contact import contact_vector_field
 from .._integrate import integrate
 from .._state import split
-from ..canonical import Normaliser
+from .._normaliser import Normaliser
 from ._dataset import Dataset
 
 

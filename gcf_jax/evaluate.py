@@ -1,6 +1,15 @@
-"""Evaluating a trained GCF on its data: DTWD, convergence from a grid, uncertainty."""
+"""Evaluating a trained GCF on its data: DTWD, convergence from a grid, uncertainty.
+
+- `evaluate(model, dataset)`: what `gcf evaluate` prints: DTWD per demonstration and the
+  convergence ratio of rollouts from a grid of starts.
+- `reproductions`, `grid_starts`, `grid_finite`, `uncertainty_contrast`: its parts.
+- `generalisation`: convergence ratios of rollouts with the uncertainty-aware control of
+  `gcf.control` (paper Table 6).
+"""
 
 from __future__ import annotations
+
+import math
 
 import equinox as eqx
 import jax
@@ -8,16 +17,20 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import metrics
+from ._checks import check_count, check_type
 from ._model import GCF
+from .control import ControlConfig, rollout_many
 
 
 @eqx.filter_jit
-def _predict_many(model: GCF, x0s, ts):
+def predict_many(model: GCF, x0s, ts):
+    """`model.predict_normalised` from each of the starts `x0s` `(B, 2d+1)`: `(B, T, 2d+1)`."""
     return jax.vmap(model.predict_normalised, in_axes=(0, None))(x0s, ts)
 
 
 @eqx.filter_jit
-def _sigma_x_many(model: GCF, xs):
+def sigma_x_many(model: GCF, xs):
+    """`model.sigma_x_normalised` at each of the states `xs` `(B, 2d+1)`: `(B,)`."""
     return jax.vmap(model.sigma_x_normalised)(xs)
 
 
@@ -75,7 +88,7 @@ def evaluate(model: GCF, dataset, *, grid: int = 10, margin: float = 0.1) -> dic
     starts = grid_starts(dataset, n=grid, margin=margin)
     duration = max(float(t[-1] - t[0]) for t in dataset.times)
     ts = jnp.linspace(0.0, 1.5 * duration, 300)
-    rollouts = np.asarray(_predict_many(model, jnp.asarray(starts), ts))
+    rollouts = np.asarray(predict_many(model, jnp.asarray(starts), ts))
     ratios = [
         metrics.convergence_ratio(r[:, : dataset.dim], dataset.positions) for r in rollouts
     ]
@@ -102,7 +115,7 @@ def grid_finite(model: GCF, dataset, *, n: int = 20, low: float = -1.0, high: fl
     starts = grid_starts(dataset, n=n, span=(low, high))
     duration = max(float(t[-1] - t[0]) for t in dataset.times)
     ts = jnp.linspace(0.0, 1.5 * duration, 200)
-    rollouts = np.asarray(_predict_many(model, jnp.asarray(starts), ts))
+    rollouts = np.asarray(predict_many(model, jnp.asarray(starts), ts))
     finite = np.all(np.isfinite(rollouts.reshape(len(starts), -1)), axis=1)
     return {"starts": int(len(starts)), "finite": int(finite.sum()), "all_finite": bool(finite.all())}
 
@@ -111,7 +124,7 @@ def uncertainty_contrast(model: GCF, dataset, *, offset: float = 0.5, n: int = 6
     """Mean `sigma_x` on the training states against its mean at positions `offset`
     (normalised units) outside the data's bounding box (`p = 0`, `s = 0` there)."""
     train = np.concatenate(dataset.states)
-    on = float(jnp.mean(_sigma_x_many(model, jnp.asarray(train))))
+    on = float(jnp.mean(sigma_x_many(model, jnp.asarray(train))))
     pos = np.concatenate(dataset.positions)
     lo, hi = pos.min(0) - offset, pos.max(0) + offset
     # Points on the boundary of the box enlarged by `offset`.
@@ -128,5 +141,68 @@ def uncertainty_contrast(model: GCF, dataset, *, offset: float = 0.5, n: int = 6
     else:
         q = np.concatenate([lo[None] * np.ones((n, d)), hi[None] * np.ones((n, d))])
     off = np.concatenate([q, np.zeros_like(q), np.zeros((len(q), 1))], axis=1).astype(np.float32)
-    out = float(jnp.mean(_sigma_x_many(model, jnp.asarray(off))))
+    out = float(jnp.mean(sigma_x_many(model, jnp.asarray(off))))
     return {"sigma_x_train": on, "sigma_x_outside": out, "ratio": on / out if out > 0 else float("inf")}
+
+
+def generalisation(
+    model: GCF,
+    dataset,
+    *,
+    grid: int = 10,
+    margin: float = 0.1,
+    steps: int | None = None,
+    config: ControlConfig | None = None,
+    control: bool = True,
+    eps: float = 0.02,
+    batch: int = 25,
+) -> dict:
+    """Convergence ratios of rollouts from a grid of starts (paper Table 6).
+
+    Starts on a `grid × grid` grid over the data's bounding box enlarged by `margin`
+    (`p = 0`, `s = 0`; `grid_starts`); each rollout runs `steps` steps
+    (default: 1.5 × the longest demonstration) and scores `gcf.metrics.convergence_ratio`
+    with `eps` on normalised positions against `dataset.positions`.
+
+    **Returns:** a JSON-ready dict: `ratios` (one per start), `mean`, `std`, `starts`,
+    `control`, `ensemble`, `diverged` (rollouts that decode to non-finite states, scored 0)
+    and `positions` (the rollouts, a nested list, for plots).
+
+    ```python
+    ratios = gcf.evaluate.generalisation(model, dataset, grid=10)["ratios"]
+    ```
+    """
+    check_type("model", model, GCF, "gcf.GCF")
+    config = ControlConfig() if config is None else config
+    starts = grid_starts(dataset, n=grid, margin=margin)
+    if steps is None:
+        duration = max(float(t[-1] - t[0]) for t in dataset.times)
+        steps = int(math.ceil(1.5 * duration / config.dt))
+    check_count(steps=steps)
+    d = dataset.dim
+    positions = []
+    for i in range(0, len(starts), batch):
+        chunk = starts[i : i + batch]
+        # Pad the last chunk to `batch` starts so every chunk shares one compilation.
+        padded = np.concatenate([chunk, np.repeat(chunk[-1:], batch - len(chunk), 0)])
+        result = rollout_many(model, padded, steps, config=config, control=control)
+        positions.append(np.asarray(result.states[: len(chunk), :, :d]))
+    positions = np.concatenate(positions)
+    # A rollout that leaves the maps' domain decodes to non-finite states: it converges
+    # nowhere (ratio 0) and is counted.
+    finite = np.all(np.isfinite(positions.reshape(len(positions), -1)), axis=1)
+    ratios = [
+        metrics.convergence_ratio(q, dataset.positions, eps=eps) if ok else 0.0
+        for q, ok in zip(positions, finite)
+    ]
+    return {
+        "ratios": ratios,
+        "mean": float(np.mean(ratios)),
+        "std": float(np.std(ratios)),
+        "starts": starts[:, :d].tolist(),
+        "control": bool(control),
+        "ensemble": model.ensemble,
+        "steps": steps,
+        "diverged": int(np.sum(~finite)),
+        "positions": positions.tolist(),
+    }

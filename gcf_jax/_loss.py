@@ -1,0 +1,172 @@
+"""Training losses: paper eq. 10 for a GCF ensemble (Algorithms 1–2) and the goal term.
+
+A training loss is a callable `loss(model, batch, key, horizon) -> scalar`; `gcf.fit`
+differentiates it with respect to the model. `default_loss(model, config)` gives each model
+family's loss from a `TrainConfig` (baselines register theirs).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.random as jr
+from jaxtyping import Array, Float, PRNGKeyArray
+
+from ._batch import Batch
+from ._integrate import latent_rollout, latent_step, shooting_rollout
+from ._model import GCF
+
+# The ways `TrainConfig.decoders` trains an ensemble's members together.
+DECODERS = ("drawn", "all", "own")
+
+
+def _encode(encoder, batch: Batch, first: bool) -> Float[Array, "B T D"]:
+    # The maps run on all states as one flat batch: nested vmaps over (B, T) give XLA's CPU
+    # backend a layout about twice as slow. `first`: only the initial states (`T = 1`).
+    states = batch.states[:, :1] if first else batch.states
+    B, T, D = states.shape
+    return jax.vmap(encoder.forward_unchecked)(states.reshape(B * T, D)).reshape(B, T, D)
+
+
+def _decode(decoder, zs: Float[Array, "B T D"]) -> Float[Array, "B T D"]:
+    B, T, D = zs.shape
+    return jax.vmap(decoder.inverse_unchecked)(zs.reshape(B * T, D)).reshape(B, T, D)
+
+
+def _latent(H, rate, zbar, batch: Batch, horizon) -> Float[Array, "B T D"]:
+    if horizon is None:
+        roll = lambda z0, dt: latent_rollout(H, z0, dt, rate=rate)
+        return jax.vmap(roll)(zbar[:, 0], batch.dts)
+    step = lambda z, dt: latent_step(H, z, rate * dt)
+    return jax.vmap(lambda zb, dt: shooting_rollout(step, zb, dt, horizon))(zbar, batch.dts)
+
+
+def _error(xhat, zs, zbar, batch: Batch, w_x, w_z, parts) -> Float[Array, ""]:
+    """Eq. 10 for one decoded trajectory set, mean over the unmasked states of the batch.
+    `parts = (w_q, w_p, w_s)` weighs the components of the ambient error."""
+    d = (batch.states.shape[-1] - 1) // 2
+    w_q, w_p, w_s = parts
+    weights = jnp.concatenate(
+        [jnp.full((d,), w_q), jnp.full((d,), w_p), jnp.full((1,), w_s)]
+    ).astype(batch.states.dtype)
+    err = w_x * jnp.sum(weights * (xhat - batch.states) ** 2, axis=-1)
+    if w_z:
+        err = err + w_z * jnp.sum((zs - zbar) ** 2, axis=-1)
+    return jnp.sum(jnp.where(batch.mask, err, 0.0)) / jnp.sum(batch.mask)
+
+
+def gcf_loss(
+    model: GCF,
+    batch: Batch,
+    decoders: Array | None,
+    horizon: Array | None,
+    *,
+    w_x: float = 1.0,
+    w_z: float = 0.01,
+    parts: tuple[float, float, float] = (1.0, 1.0, 1.0),
+    w_goal: float = 0.0,
+) -> Float[Array, ""]:
+    """The loss of paper eq. 10, mean over time steps, trajectories and members.
+
+    With `decoders` an index array `(N,)`, member `n` encodes the data and runs the latent
+    flow and member `decoders[n]` decodes it (Algorithm 2; `arange(N)` is N independent
+    copies of Algorithm 1). With `decoders=None`, the latent flow runs once per trajectory
+    from the mean of the members' encodings and every member decodes it: the path that
+    `GCF.predict` takes (`TrainConfig.decoders="all"`). The latent rollout restarts from the
+    encoded data every `horizon` steps (multiple shooting; `None` or a horizon at least the
+    trajectory length is the plain eq. 10). With `horizon=None` and `w_z=0` only the initial
+    states are encoded: nothing else needs them. `parts` weighs the position, momentum and
+    action errors of the ambient term (`TrainConfig.w_q/w_p/w_s`); `w_goal` weighs the
+    attractor term (`TrainConfig.w_goal`).
+    """
+    params, static = eqx.partition(model.maps, eqx.is_array)
+    H, rate = model.latent, model.config.latent_rate
+    maps = lambda p: eqx.combine(p, static)
+    error = lambda xhat, zs, zbar: _error(xhat, zs, zbar, batch, w_x, w_z, parts)
+    first = horizon is None and not w_z
+
+    if decoders is None:
+        zbar = jax.vmap(lambda p: _encode(maps(p), batch, first))(params)
+        zs = _latent(H, rate, jnp.mean(zbar, axis=0), batch, horizon)
+        losses = jax.vmap(lambda p, zb: error(_decode(maps(p), zs), zs, zb))(params, zbar)
+    else:
+
+        def member_loss(enc_p, dec_p):
+            zbar = _encode(maps(enc_p), batch, first)
+            zs = _latent(H, rate, zbar, batch, horizon)
+            return error(_decode(maps(dec_p), zs), zs, zbar)
+
+        dec_params = jax.tree.map(lambda a: a[decoders], params)
+        losses = jax.vmap(member_loss)(params, dec_params)
+    loss = jnp.mean(losses)
+    if w_goal:
+        loss = loss + w_goal * goal_loss(model, batch)
+    return loss
+
+
+def goal_loss(model: GCF, batch: Batch) -> Float[Array, ""]:
+    """`|q(φ_n⁻¹(0)) - q_goal|² + |p(φ_n⁻¹(0))|²`, mean over members: the decoded latent
+    attractor at the demonstrations' mean final position, at rest (`TrainConfig.w_goal`)."""
+    # Padded steps repeat the final state, so the last column holds every final state.
+    d = model.d
+    goal = jnp.mean(batch.states[:, -1, :d], axis=0)
+    rest = jnp.zeros(2 * d + 1, batch.states.dtype)
+    x = model.decode_normalised(rest)
+    return jnp.mean(jnp.sum((x[:, :d] - goal) ** 2 + x[:, d : 2 * d] ** 2, axis=-1))
+
+
+@dataclasses.dataclass(frozen=True)
+class GCFLoss:
+    """Eq. 10 as a training loss of `gcf.fit` (hashable: it is part of the compiled step).
+
+    **Fields:** `w_x`, `w_z`, `w_q`, `w_p`, `w_s`, `w_goal`, `decoders`: as in
+    `gcf.TrainConfig`. With `decoders="drawn"` each call draws the decoders from `key`.
+
+    ```python
+    loss = gcf.GCFLoss(decoders="all", w_z=0.0)
+    gcf.fit(model, dataset, config, loss=loss)
+    ```
+    """
+
+    w_x: float = 1.0
+    w_z: float = 0.01
+    w_q: float = 1.0
+    w_p: float = 1.0
+    w_s: float = 1.0
+    w_goal: float = 0.0
+    decoders: str = "drawn"
+
+    def __post_init__(self):
+        if self.decoders not in DECODERS:
+            raise ValueError(f"`decoders` must be one of {DECODERS}, got {self.decoders!r}.")
+
+    def __call__(
+        self, model: GCF, batch: Batch, key: PRNGKeyArray, horizon: Array | None
+    ) -> Float[Array, ""]:
+        N = model.ensemble
+        if self.decoders == "drawn":
+            decoders = jr.randint(key, (N,), 0, N)
+        else:
+            decoders = jnp.arange(N) if self.decoders == "own" else None
+        return gcf_loss(
+            model, batch, decoders, horizon, w_x=self.w_x, w_z=self.w_z,
+            parts=(self.w_q, self.w_p, self.w_s), w_goal=self.w_goal,
+        )  # fmt: skip
+
+
+@functools.singledispatch
+def default_loss(model, config):
+    """The training loss of `model`'s family for a `TrainConfig` (`fit`'s default)."""
+    raise ValueError(
+        f"`model` of type {type(model).__name__} has no default training loss; pass `loss=`."
+    )
+
+
+@default_loss.register
+def _(model: GCF, config) -> GCFLoss:
+    names = [f.name for f in dataclasses.fields(GCFLoss)]
+    return GCFLoss(**{name: getattr(config, name) for name in names})

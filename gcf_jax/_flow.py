@@ -91,7 +91,7 @@ class ContactFlow(eqx.Module):
 
     `fstep="euler"` replaces the F-step by the paper's first-order step
     `s' = s (1 - F tau)`, `p' = p (1 - F tau) - tau s ∇F`. It is only a first-order
-    approximation of the flow of `F(q) s`, but (contrary to DESIGN §3) it is still exactly
+    approximation of the flow of `F(q) s`, but it is still exactly
     contact: `dS - P·dq = (1 - F tau)(ds - p·dq)`. It is invertible only while `|F tau| < 1`
     (always true when `bound · tau < 1`).
 

@@ -17,6 +17,7 @@ import jax.random as jr
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._batch import Batch
+from ._checks import check_choice, check_nonnegative
 from ._integrate import latent_rollout, latent_step, shooting_rollout
 from ._model import GCF
 
@@ -120,17 +121,9 @@ def goal_loss(model: GCF, batch: Batch) -> Float[Array, ""]:
 
 
 @dataclasses.dataclass(frozen=True)
-class GCFLoss:
-    """Eq. 10 as a training loss of `gcf.fit` (hashable: it is part of the compiled step).
-
-    **Fields:** `w_x`, `w_z`, `w_q`, `w_p`, `w_s`, `w_goal`, `decoders`: as in
-    `gcf.TrainConfig`. With `decoders="drawn"` each call draws the decoders from `key`.
-
-    ```python
-    loss = gcf.GCFLoss(decoders="all", w_z=0.0)
-    gcf.fit(model, dataset, config, loss=loss)
-    ```
-    """
+class LossWeights:
+    """The terms of GCF's training loss, written once: `GCFLoss` and `gcf.TrainConfig` (which
+    documents them) both carry these fields."""
 
     w_x: float = 1.0
     w_z: float = 0.01
@@ -141,8 +134,24 @@ class GCFLoss:
     decoders: str = "drawn"
 
     def __post_init__(self):
-        if self.decoders not in DECODERS:
-            raise ValueError(f"`decoders` must be one of {DECODERS}, got {self.decoders!r}.")
+        check_nonnegative(
+            w_x=self.w_x, w_z=self.w_z, w_q=self.w_q, w_p=self.w_p, w_s=self.w_s, w_goal=self.w_goal
+        )
+        check_choice("decoders", self.decoders, DECODERS)
+
+
+@dataclasses.dataclass(frozen=True)
+class GCFLoss(LossWeights):
+    """Eq. 10 as a training loss of `gcf.fit` (hashable: it is part of the compiled step).
+
+    **Fields:** `w_x`, `w_z`, `w_q`, `w_p`, `w_s`, `w_goal`, `decoders`: as in
+    `gcf.TrainConfig`. With `decoders="drawn"` each call draws the decoders from `key`.
+
+    ```python
+    loss = gcf.GCFLoss(decoders="all", w_z=0.0)
+    gcf.fit(model, dataset, config, loss=loss)
+    ```
+    """
 
     def __call__(
         self, model: GCF, batch: Batch, key: PRNGKeyArray, horizon: Array | None
@@ -168,5 +177,5 @@ def default_loss(model, config):
 
 @default_loss.register
 def _(model: GCF, config) -> GCFLoss:
-    names = [f.name for f in dataclasses.fields(GCFLoss)]
+    names = [f.name for f in dataclasses.fields(LossWeights)]
     return GCFLoss(**{name: getattr(config, name) for name in names})

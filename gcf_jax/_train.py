@@ -23,13 +23,13 @@ from jaxtyping import Array
 
 from ._batch import make_batch
 from ._checkpoint import load_state, save_state
-from ._checks import check_choice, check_count, check_nonnegative, check_positive
-from ._loss import DECODERS, default_loss
+from ._checks import check_count, check_nonnegative, check_positive
+from ._loss import LossWeights, default_loss
 from .nn import trainable
 
 
 @dataclasses.dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(LossWeights):
     """Hyperparameters of `fit` (defaults: the paper's App. C.2, plus the horizon schedule).
 
     **Fields:**
@@ -88,13 +88,6 @@ class TrainConfig:
     clip: float = 0.1
     l2: float = 1e-10
     max_loss: float = 1e3
-    w_x: float = 1.0
-    w_z: float = 0.01
-    w_q: float = 1.0
-    w_p: float = 1.0
-    w_s: float = 1.0
-    w_goal: float = 0.0
-    decoders: str = "drawn"
     horizon: int | None = None
     horizon_final: int | None = None
     horizon_epochs: int = 0
@@ -108,11 +101,8 @@ class TrainConfig:
         check_positive(lr=self.lr, clip=self.clip, plateau_factor=self.plateau_factor)
         if not (isinstance(self.max_loss, (int, float)) and self.max_loss > 0):
             raise ValueError(f"`max_loss` must be a number > 0 (inf: no limit), got {self.max_loss!r}.")
-        check_nonnegative(
-            l2=self.l2, w_x=self.w_x, w_z=self.w_z, w_q=self.w_q, w_p=self.w_p, w_s=self.w_s,
-            w_goal=self.w_goal, horizon_epochs=self.horizon_epochs,
-        )
-        check_choice("decoders", self.decoders, DECODERS)
+        super().__post_init__()
+        check_nonnegative(l2=self.l2, horizon_epochs=self.horizon_epochs)
         for name in ("horizon", "horizon_final"):
             if getattr(self, name) is not None:
                 check_count(**{name: getattr(self, name)})

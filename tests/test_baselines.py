@@ -1,5 +1,4 @@
 import jax.numpy as jnp
-import jax.random as jr
 import numpy as np
 import pytest
 

@@ -148,3 +148,24 @@ def test_normalisation_commutes_with_maupertuis(x64):
         s0=2.0 * float(norm.action_scale),
     )
     np.testing.assert_allclose(np.asarray(norm.denormalise_state(scaled)), raw, rtol=1e-10)
+
+
+def test_start_state_is_built_like_the_data():
+    dataset = gcf.data.lasa("Leaf_2")
+    x0 = dataset.states[0][0]
+    d = dataset.dim
+    # A start from the first demonstration's position and velocity is its first state.
+    user = gcf.canonical.start_state(
+        dataset.normaliser.denormalise_positions(x0[:d]),
+        dataset.normaliser.denormalise_velocities(x0[d : 2 * d]),
+        dataset=dataset,
+    )
+    assert np.allclose(dataset.normaliser.normalise_state(user), x0, rtol=1e-5, atol=1e-6)
+    # At rest, in normalised units: p = 0 and s = s0, for a batch of positions.
+    starts = gcf.canonical.start_state(np.zeros((3, d)), dataset=dataset, units="normalised")
+    assert starts.shape == (3, 2 * d + 1)
+    assert np.all(starts[:, d : 2 * d] == 0) and np.all(starts[:, -1] == dataset.meta["s0"])
+    with pytest.raises(ValueError, match="positions"):
+        gcf.canonical.start_state(np.zeros(3), dataset=dataset)
+    with pytest.raises(ValueError, match="units"):
+        gcf.canonical.start_state(np.zeros(2), dataset=dataset, units="mm")

@@ -1,5 +1,4 @@
 import diffrax
-import jax
 import jax.numpy as jnp
 import jax.random as jr
 import numpy as np

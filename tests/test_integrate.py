@@ -71,7 +71,7 @@ def test_harmonic_conserves_energy(solver, x64, getkey):
 
 @pytest.mark.parametrize("H", [hams.damped, hams.safe], ids=["damped", "safe"])
 def test_energy_law(H, x64, getkey):
-    """H(t) = H(0) exp(-∫ dH/ds dt) (DESIGN §2: minus sign)."""
+    """H(t) = H(0) exp(-∫ dH/ds dt), with the minus sign that the vector field gives."""
     n = 2000
     ts = jnp.linspace(0.0, 5.0, n + 1)
     s_range = (0.3, 1.0) if H is hams.safe else (-1.0, 1.0)

@@ -76,7 +76,7 @@ def lasa(
 ) -> Dataset:
     """One shape of the LASA handwriting dataset: 7 demonstrations in 2-D, ending at the goal.
 
-    Preprocessing (DESIGN §7): keep every `downsample`-th sample (1000 → 250), smooth with a
+    Preprocessing: keep every `downsample`-th sample (1000 → 250), smooth with a
     Savitzky–Golay filter and take the velocities from the same filter, drop the still
     start and end (samples slower than `trim_speed` × the demonstration's peak speed), move
     the goal (the last kept point) exactly to the origin, normalise (positions jointly into

@@ -1,0 +1,43 @@
+"""Recipes: named configurations, dataset specs, run directories."""
+
+import jax.numpy as jnp
+import jax.random as jr
+import numpy as np
+import pytest
+
+import gcf_jax as gcf
+from gcf_jax import recipes
+
+
+def test_named_configurations():
+    demo = recipes.configuration("demo")
+    assert demo.epochs == recipes.DEMO_EPOCHS and demo.decoders == "all"
+    assert recipes.configuration("algorithm2").decoders == "drawn"
+    assert recipes.configuration("demo", epochs=7, seed=3).epochs == 7
+    with pytest.raises(ValueError, match="epochs"):
+        recipes.configuration("demo", epochs=0)
+    with pytest.raises(ValueError, match="name"):
+        recipes.configuration("nope")
+
+
+@pytest.mark.parametrize("spec", ["nope", "digilets:", "coupled_system:x", "lasa:NoSuchShape"])
+def test_bad_dataset_specs(spec):
+    with pytest.raises(ValueError):
+        recipes.load_dataset(spec)
+
+
+def test_run_round_trip(tmp_path):
+    dataset = recipes.load_dataset("damped_oscillator")
+    model = gcf.GCF(dataset.dim, key=jr.key(0), ensemble=2, num_flows=2, features=8)
+    recipes.save_run(tmp_path / "run", model, "damped_oscillator")
+    loaded, data = recipes.load_run(tmp_path / "run")
+    assert data.name == dataset.name
+    x0, ts = jnp.asarray(dataset.states[0][0]), jnp.asarray(dataset.times[0][:5])
+    assert np.allclose(loaded.predict_normalised(x0, ts), model.predict_normalised(x0, ts))
+    with pytest.raises(FileNotFoundError, match="dataset.json"):
+        recipes.load_run(tmp_path)
+
+
+def test_default_run_dir_is_under_the_working_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert recipes.default_run_dir("x") == tmp_path / "gcf_runs" / "x"

@@ -34,7 +34,10 @@ def _print_evaluation(result):
         f"(per point {result['dtwd_per_point_mean']:.2f} {units}; normalised "
         f"{result['dtwd_normalised_mean']:.3f})"
     )
-    print(f"convergence ratio (grid, no control): {result['convergence_ratio']:.3f}")
+    line = f"convergence ratio from a {result['grid']}x{result['grid']} grid: {result['convergence_ratio']:.3f} without control"
+    if "convergence_ratio_control" in result:
+        line += f", {result['convergence_ratio_control']:.3f} with the uncertainty-aware control"
+    print(line)
 
 
 def cmd_demo(args):
@@ -43,7 +46,7 @@ def cmd_demo(args):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .evaluate import evaluate, grid_finite, uncertainty_contrast
+    from .evaluate import evaluate, grid_finite, uncertainty_contrast, uncertainty_map
     from .plot import plot_model
     from .recipes import DEMO_DATASET, configuration, train_run
 
@@ -59,6 +62,9 @@ def cmd_demo(args):
         f"sigma_x: {unc['sigma_x_train']:.3g} on the training states, "
         f"{unc['sigma_x_outside']:.3g} at 0.5 outside the data (ratio {unc['ratio']:.3f})"
     )
+    rank = uncertainty_map(model, dataset)["spearman"]
+    result["sigma_x_spearman"] = rank
+    print(f"sigma_x on the start manifold: rank correlation with the distance to the data {rank:.2f}")
     grid = grid_finite(model, dataset)
     result["grid_finite"] = grid
     print(
@@ -101,7 +107,7 @@ def cmd_evaluate(args):
     from .recipes import load_run
 
     model, dataset = load_run(args.dir)
-    result = evaluate(model, dataset, grid=args.grid)
+    result = evaluate(model, dataset, grid=args.grid, control=not args.no_control)
     if args.json:
         json.dump(result, sys.stdout)
         print()
@@ -237,6 +243,10 @@ def main(argv=None):
     p.add_argument("dir")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--grid", type=int, default=10, help="grid of starts per axis")
+    p.add_argument(
+        "--no-control", action="store_true",
+        help="skip the rollouts with the uncertainty-aware control (convergence_ratio_control)",
+    )
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("predict", help="roll a trained model out from a start")

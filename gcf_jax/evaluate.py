@@ -19,6 +19,7 @@ import numpy as np
 from . import metrics
 from ._checks import check_count, check_type
 from ._model import GCF
+from .canonical import start_state
 from .control import ControlConfig, rollout_many
 
 
@@ -48,32 +49,87 @@ def reproductions(model: GCF, dataset) -> list[np.ndarray]:
     ]
 
 
-def grid_starts(dataset, *, n: int = 10, margin: float = 0.1, span=None) -> np.ndarray:
-    """States `(n^d... , 2d+1)` on a grid of positions with `p = 0`, `s = 0` (normalised).
-
-    The grid covers the data's bounding box enlarged by `margin` on every side, or the box
-    `span = (low, high)` when given. Only `d = 2` is gridded densely; other `d` use the
-    diagonal of the box.
-    """
+def grid_positions(dataset, *, n: int = 10, margin: float = 0.1, span=None) -> np.ndarray:
+    """Positions `(n^2, 2)` on an `n × n` grid over the data's bounding box enlarged by
+    `margin` on every side (or over the box `span = (low, high)`), normalised units. For
+    `d != 2`, `n` points on the diagonal of the box."""
     d = dataset.dim
     pos = np.concatenate(dataset.positions)
     lo, hi = (pos.min(0) - margin, pos.max(0) + margin) if span is None else span
     lo, hi = np.broadcast_to(lo, (d,)), np.broadcast_to(hi, (d,))
     if d == 2:
         gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n))
-        q = np.stack([gx.ravel(), gy.ravel()], axis=1)
-    else:
-        q = lo + np.linspace(0, 1, n)[:, None] * (hi - lo)
-    return np.concatenate([q, np.zeros_like(q), np.zeros((len(q), 1))], axis=1).astype(np.float32)
+        return np.stack([gx.ravel(), gy.ravel()], axis=1)
+    return lo + np.linspace(0, 1, n)[:, None] * (hi - lo)
 
 
-def evaluate(model: GCF, dataset, *, grid: int = 10, margin: float = 0.1) -> dict:
+def grid_starts(dataset, *, n: int = 10, margin: float = 0.1, span=None) -> np.ndarray:
+    """Start states on `grid_positions`, at rest and with the action a start gets from the
+    dataset's conversion (`gcf.canonical.start_state`), normalised units: the start manifold
+    of the convergence ratio and of the uncertainty maps."""
+    q = grid_positions(dataset, n=n, margin=margin, span=span)
+    return start_state(q.astype(np.float32), dataset=dataset, units="normalised")
+
+
+def rollout_duration(dataset) -> float:
+    """How long grid rollouts run: 1.5× the longest demonstration (normalised time)."""
+    return 1.5 * max(float(t[-1] - t[0]) for t in dataset.times)
+
+
+GRID_STEPS = 300  # samples of every grid rollout, over `rollout_duration`
+
+
+def control_config(model: GCF, dataset, **changes) -> ControlConfig:
+    """The uncertainty-aware controller that `evaluate` scores: `gcf.control.ControlConfig`'s
+    default cost, penalising `σ_z` above the ensemble's level on its own demonstrations
+    (`gcf.control.uncertainty_floor`), at the step of the grid rollouts, with a short
+    horizon and two solver iterations per step so that a grid of rollouts takes about a
+    minute on two cores. `changes` replace any field.
+
+    ```python
+    config = gcf.evaluate.control_config(model, dataset, iterations=5)
+    ```
+    """
+    from .control import uncertainty_floor
+
+    fields = dict(
+        horizon=16, iterations=2, cost_stride=4, dt=rollout_duration(dataset) / (GRID_STEPS - 1),
+        sigma_floor=uncertainty_floor(model, dataset) if model.ensemble > 1 else 0.0,
+    )  # fmt: skip
+    return ControlConfig(**{**fields, **changes})
+
+
+def evaluate(
+    model: GCF,
+    dataset,
+    *,
+    grid: int = 10,
+    margin: float = 0.1,
+    control=True,  # a ControlConfig or a bool; unannotated so a bad one gets our ValueError
+) -> dict:
     """DTWD per demonstration (data units and normalised), their means, per-point DTWD, and
-    the mean convergence ratio of rollouts from a grid of starts (no control).
+    the mean convergence ratio of rollouts from a grid of starts, without and with the
+    uncertainty-aware control.
+
+    **Arguments:**
+
+    - `model`, `dataset`: a trained `GCF` and its data.
+    - `grid`, `margin`: the `grid × grid` starts of `grid_starts`.
+    - `control`: `True` scores the rollouts of `control_config(model, dataset)` too, a
+      `ControlConfig` scores that controller, `False` skips it.
 
     **Returns:** a JSON-ready dict with keys `dtwd`, `dtwd_mean`, `dtwd_std`,
-    `dtwd_normalised`, `dtwd_per_point`, `convergence_ratio`, `convergence_ratios`.
+    `dtwd_normalised`, `dtwd_per_point`, `convergence_ratio`, `convergence_ratios`,
+    `grid_rollouts_finite` and, with control, `convergence_ratio_control` and
+    `convergence_ratios_control`.
+
+    ```python
+    result = gcf.evaluate.evaluate(model, dataset)
+    result["dtwd_mean"], result["convergence_ratio"], result["convergence_ratio_control"]
+    ```
     """
+    check_type("model", model, GCF, "gcf.GCF")
+    check_count(grid=grid)
     norm = dataset.normaliser
     units = dataset.meta.get("units", "data units")
     dtw_user, dtw_norm, dtw_point = [], [], []
@@ -86,14 +142,27 @@ def evaluate(model: GCF, dataset, *, grid: int = 10, margin: float = 0.1) -> dic
         dtw_user.append(metrics.dtwd(ua, ub))
         dtw_point.append(metrics.dtwd(ua, ub, per_point=True))
     starts = grid_starts(dataset, n=grid, margin=margin)
-    duration = max(float(t[-1] - t[0]) for t in dataset.times)
-    ts = jnp.linspace(0.0, 1.5 * duration, 300)
+    ts = jnp.linspace(0.0, rollout_duration(dataset), GRID_STEPS)
     rollouts = np.asarray(predict_many(model, jnp.asarray(starts), ts))
+    finite_each = np.all(np.isfinite(rollouts.reshape(len(rollouts), -1)), axis=1)
+    # A rollout that leaves the maps' domain converges nowhere: ratio 0, and it is counted.
     ratios = [
-        metrics.convergence_ratio(r[:, : dataset.dim], dataset.positions) for r in rollouts
+        metrics.convergence_ratio(r[:, : dataset.dim], dataset.positions) if ok else 0.0
+        for r, ok in zip(rollouts, finite_each)
     ]
-    finite = bool(np.all(np.isfinite(rollouts)))
-    return {
+    finite = bool(np.all(finite_each))
+    extra = {}
+    if control is not False:
+        config = control_config(model, dataset) if control is True else control
+        check_type("control", config, ControlConfig, "gcf.control.ControlConfig or a bool")
+        steps = int(round(rollout_duration(dataset) / config.dt))
+        gen = generalisation(model, dataset, grid=grid, margin=margin, steps=steps, config=config)
+        extra = {
+            "convergence_ratio_control": gen["mean"],
+            "convergence_ratios_control": gen["ratios"],
+            "grid_rollouts_control_diverged": gen["diverged"],
+        }
+    return {**extra,
         "units": units,
         "dtwd": dtw_user,
         "dtwd_mean": float(np.mean(dtw_user)),
@@ -105,16 +174,16 @@ def evaluate(model: GCF, dataset, *, grid: int = 10, margin: float = 0.1) -> dic
         "convergence_ratio": float(np.mean(ratios)),
         "convergence_ratios": [float(r) for r in ratios],
         "grid_rollouts_finite": finite,
+        "grid": grid,
     }
 
 
 def grid_finite(model: GCF, dataset, *, n: int = 20, low: float = -1.0, high: float = 1.0) -> dict:
     """Whether predictions from an `n × n` grid of start positions over `[low, high]^2`
-    (`p = 0`, `s = 0`, normalised units), over 1.5× the longest demonstration, are finite:
+    (`grid_starts`, normalised units), over 1.5× the longest demonstration, are finite:
     where users will start a trained model, it must not blow up."""
     starts = grid_starts(dataset, n=n, span=(low, high))
-    duration = max(float(t[-1] - t[0]) for t in dataset.times)
-    ts = jnp.linspace(0.0, 1.5 * duration, 200)
+    ts = jnp.linspace(0.0, rollout_duration(dataset), 200)
     rollouts = np.asarray(predict_many(model, jnp.asarray(starts), ts))
     finite = np.all(np.isfinite(rollouts.reshape(len(starts), -1)), axis=1)
     return {"starts": int(len(starts)), "finite": int(finite.sum()), "all_finite": bool(finite.all())}
@@ -122,7 +191,7 @@ def grid_finite(model: GCF, dataset, *, n: int = 20, low: float = -1.0, high: fl
 
 def uncertainty_contrast(model: GCF, dataset, *, offset: float = 0.5, n: int = 64) -> dict:
     """Mean `sigma_x` on the training states against its mean at positions `offset`
-    (normalised units) outside the data's bounding box (`p = 0`, `s = 0` there)."""
+    (normalised units) outside the data's bounding box (start states there, `grid_starts`)."""
     train = np.concatenate(dataset.states)
     on = float(jnp.mean(sigma_x_many(model, jnp.asarray(train))))
     pos = np.concatenate(dataset.positions)
@@ -140,7 +209,7 @@ def uncertainty_contrast(model: GCF, dataset, *, offset: float = 0.5, n: int = 6
         q = np.concatenate(edges)
     else:
         q = np.concatenate([lo[None] * np.ones((n, d)), hi[None] * np.ones((n, d))])
-    off = np.concatenate([q, np.zeros_like(q), np.zeros((len(q), 1))], axis=1).astype(np.float32)
+    off = start_state(q.astype(np.float32), dataset=dataset, units="normalised")
     out = float(jnp.mean(sigma_x_many(model, jnp.asarray(off))))
     return {"sigma_x_train": on, "sigma_x_outside": out, "ratio": on / out if out > 0 else float("inf")}
 
@@ -160,7 +229,7 @@ def generalisation(
     """Convergence ratios of rollouts from a grid of starts (paper Table 6).
 
     Starts on a `grid × grid` grid over the data's bounding box enlarged by `margin`
-    (`p = 0`, `s = 0`; `grid_starts`); each rollout runs `steps` steps
+    (`grid_starts`: at rest, `s = s0`); each rollout runs `steps` steps
     (default: 1.5 × the longest demonstration) and scores `gcf.metrics.convergence_ratio`
     with `eps` on normalised positions against `dataset.positions`.
 
@@ -176,8 +245,7 @@ def generalisation(
     config = ControlConfig() if config is None else config
     starts = grid_starts(dataset, n=grid, margin=margin)
     if steps is None:
-        duration = max(float(t[-1] - t[0]) for t in dataset.times)
-        steps = int(math.ceil(1.5 * duration / config.dt))
+        steps = int(math.ceil(rollout_duration(dataset) / config.dt))
     check_count(steps=steps)
     d = dataset.dim
     positions = []
@@ -206,3 +274,24 @@ def generalisation(
         "diverged": int(np.sum(~finite)),
         "positions": positions.tolist(),
     }
+
+
+def uncertainty_map(model: GCF, dataset, *, n: int = 60, margin: float = 0.25) -> dict:
+    """`sigma_x` on the start manifold (`grid_starts`, `n × n`, margin `margin`) and its
+    Spearman rank correlation with the distance of each grid position to the nearest
+    demonstration position: near 1 when the uncertainty rises with the distance from the
+    data, as it should.
+
+    **Returns:** a dict with `positions` `(n², d)`, `sigma_x` `(n²,)`, `distance` `(n²,)` and
+    `spearman` (a float).
+    """
+    from scipy.spatial import cKDTree
+    from scipy.stats import spearmanr
+
+    starts = grid_starts(dataset, n=n, margin=margin)
+    sigma = np.asarray(sigma_x_many(model, jnp.asarray(starts)))
+    d = dataset.dim
+    distance, _ = cKDTree(np.concatenate(dataset.positions)).query(starts[:, :d])
+    finite = np.isfinite(sigma)
+    rho = spearmanr(sigma[finite], distance[finite]).statistic if finite.sum() > 2 else float("nan")
+    return {"positions": starts[:, :d], "sigma_x": sigma, "distance": distance, "spearman": float(rho)}

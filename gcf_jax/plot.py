@@ -101,12 +101,19 @@ def plot_dataset(dataset, ax=None, *, title: str | None = None, **kw):
     return ax
 
 
-def plot_model(model, dataset, ax=None, *, reproductions=None, grid: int = 60, margin: float = 0.25):
-    """Demonstrations, the model's reproductions and its uncertainty `sigma_x` (d = 2).
+def plot_model(
+    model, dataset, ax=None, *, reproductions=None, grid: int = 60, margin: float = 0.25,
+    rollouts: int = 10,
+):
+    """Demonstrations, the model's reproductions, its uncertainty `sigma_x` on the start
+    manifold and its rollouts from a grid of starts (d = 2).
 
-    The background is `log10 sigma_x` at `p = 0`, `s = 0` over the data's bounding box
-    enlarged by `margin` (normalised units); demonstrations are grey, reproductions (the
-    model's rollouts from each demonstration's first state) coloured.
+    The background is `log10 sigma_x` at the start states of `gcf.evaluate.grid_starts` (at
+    rest, `s = s0`: where a user starts the skill) over the data's bounding box enlarged by
+    `margin` (normalised units). Demonstrations are grey, reproductions (the model's rollouts
+    from each demonstration's first state) blue, and the thin white lines are the model's
+    rollouts from a `rollouts × rollouts` grid of starts (the convergence ratio's grid),
+    each starting at a dot.
 
     **Arguments:**
 
@@ -114,6 +121,7 @@ def plot_model(model, dataset, ax=None, *, reproductions=None, grid: int = 60, m
     - `ax`: a matplotlib `Axes` (a new figure when `None`).
     - `reproductions`: precomputed rollouts (normalised), else computed here.
     - `grid`, `margin`: resolution and extent of the uncertainty map.
+    - `rollouts`: starts per axis of the rollouts drawn (0 for none).
 
     ```python
     ax = plot_model(model, dataset); ax.figure.savefig("model.png")
@@ -121,27 +129,36 @@ def plot_model(model, dataset, ax=None, *, reproductions=None, grid: int = 60, m
     """
     import jax.numpy as jnp
 
-    from .evaluate import reproductions as reproduce, sigma_x_many
+    from .evaluate import (
+        grid_starts, predict_many, reproductions as reproduce, rollout_duration, uncertainty_map,
+    )  # fmt: skip
 
     if dataset.dim != 2:
         raise ValueError(f"`dataset` must be planar (d = 2) for plot_model, got d = {dataset.dim}.")
     ax = _axes(ax)
-    pos = np.concatenate(dataset.positions)
-    lo, hi = pos.min(0) - margin, pos.max(0) + margin
-    gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], grid), np.linspace(lo[1], hi[1], grid))
-    q = np.stack([gx.ravel(), gy.ravel()], 1)
-    states = np.concatenate([q, np.zeros_like(q), np.zeros((len(q), 1))], 1).astype(np.float32)
-    sigma = np.asarray(sigma_x_many(model, jnp.asarray(states))).reshape(grid, grid)
+    unc = uncertainty_map(model, dataset, n=grid, margin=margin)
+    q = unc["positions"]
+    gx, gy = q[:, 0].reshape(grid, grid), q[:, 1].reshape(grid, grid)
+    sigma = unc["sigma_x"].reshape(grid, grid)
     mesh = ax.pcolormesh(gx, gy, np.log10(sigma + 1e-12), cmap="magma_r", shading="auto")
-    ax.figure.colorbar(mesh, ax=ax, label=r"$\log_{10}\,\sigma_x$")
+    ax.figure.colorbar(mesh, ax=ax, label=r"$\log_{10}\,\sigma_x$ at rest, $s = s_0$")
+    if rollouts:
+        starts = grid_starts(dataset, n=rollouts)
+        ts = jnp.linspace(0.0, rollout_duration(dataset), 300)
+        paths = np.asarray(predict_many(model, jnp.asarray(starts), ts))[..., :2]
+        for path in paths:
+            ok = np.all(np.isfinite(path), axis=1)
+            ax.plot(path[ok, 0], path[ok, 1], color="white", lw=0.6, alpha=0.8)
+        ax.plot(starts[:, 0], starts[:, 1], "o", color="white", ms=2, alpha=0.8)
     plot_trajectories(ax, dataset.positions, start=False, color="0.5", lw=2.0, label="data")
     reps = reproduce(model, dataset) if reproductions is None else reproductions
     plot_trajectories(ax, [r[:, :2] for r in reps], color="C0", lw=1.2, label="GCF")
     ax.plot(0.0, 0.0, "k*", ms=8)
+    lo, hi = q.min(0), q.max(0)
     ax.set(xlabel="x", ylabel="y", xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]))
     ax.set_aspect("equal")
     ax.legend(loc="best", fontsize=8)
-    ax.set_title(dataset.name)
+    ax.set_title(f"{dataset.name}: σ_x rank correlation with distance {unc['spearman']:.2f}")
     return ax
 
 

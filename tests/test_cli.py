@@ -28,10 +28,17 @@ def test_train_writes_a_loadable_run(run_dir):
 def test_evaluate_json(run_dir, capsys):
     cli.main(["evaluate", str(run_dir), "--json", "--grid", "3"])
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    for key in ("dtwd", "dtwd_mean", "convergence_ratio"):
+    for key in ("dtwd", "dtwd_mean", "convergence_ratio", "convergence_ratio_control"):
         assert key in result
+    assert 0.0 <= result["convergence_ratio_control"] <= 1.0
     assert len(result["dtwd"]) == 8  # the damped oscillator's demonstrations
     assert np.isfinite(result["dtwd_mean"]) and 0.0 <= result["convergence_ratio"] <= 1.0
+
+
+def test_predict_from_a_position(run_dir, capsys):
+    # A start given as a position is at rest with the dataset's s0, in user units.
+    cli.main(["predict", str(run_dir), "--start", "0.1", "--steps", "5"])
+    assert "start [0.1" in capsys.readouterr().out
 
 
 def test_predict_to_csv(run_dir, tmp_path):

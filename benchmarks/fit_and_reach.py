@@ -1,0 +1,163 @@
+"""Fit and reach: one configuration that reproduces the demonstrations and returns to them.
+
+    python benchmarks/fit_and_reach.py [--datasets lasa:Leaf_2 lasa:Snake ...] [--epochs N]
+        [--digilets DIR] [--out benchmarks/results] [--quick]
+
+For each dataset, with the defaults of `gcf train` (`gcf_jax.recipes`: `DEMO_MODEL` and
+`configuration("demo")`, untouched across datasets), trains a five-member ensemble and,
+separately, a one-member model, and reports:
+
+- DTWD of the reproduced demonstrations (data units, mean ± std);
+- the convergence ratio from the 10 × 10 grid of `gcf evaluate` (starts at rest with
+  `s = s0`, 1.5× the longest demonstration, 300 steps, eps 0.02), without and with the
+  uncertainty-aware control (`gcf.evaluate.control_config`), for both models;
+- the rank correlation of `σ_x` with the distance to the nearest demonstration over the
+  demo figure's 60 × 60 grid (`gcf.evaluate.uncertainty_map`);
+- the training time.
+
+Writes `fit_and_reach.json` and `fit_and_reach.md` to `--out`, with the official
+Euclideanizing-Flows code's figures on the same demonstrations beside ours.
+DigiLeTs symbols need the dataset (`--digilets DIR` or `GCF_DIGILETS_DIR`); they are skipped,
+with a note, when it is absent.
+"""
+
+import argparse
+import dataclasses
+import json
+import os
+import pathlib
+import tempfile
+import time
+
+import gcf_jax as gcf
+from gcf_jax.recipes import DEMO_MODEL, configuration, train_run
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+DIGILETS = ROOT.parent / "shared" / "data" / "digilets" / "preprocessed"
+
+# The official Euclideanizing-Flows code on the library's preprocessing of the same
+# demonstrations (DTWD in mm, convergence ratio on the same grid): the targets.
+EF = {
+    "lasa:Leaf_2": (205.0, 0.611),
+    "lasa:Snake": (309.9, 0.776),
+    "lasa:Spoon": (198.7, 0.672),
+    "lasa:GShape": (368.5, 0.772),
+}
+DATASETS = ["lasa:Leaf_2", "lasa:Snake", "lasa:Spoon", "lasa:GShape", "digilets:l", "digilets:e"]
+
+
+def measure(spec, run_dir, *, config, ensemble, root):
+    t0 = time.perf_counter()
+    model, dataset, history, seconds = train_run(
+        spec, run_dir, config=config, root=root, **{**DEMO_MODEL, "ensemble": ensemble}
+    )
+    result = gcf.evaluate.evaluate(model, dataset)
+    row = {
+        "ensemble": ensemble,
+        "train_seconds": seconds,
+        "epochs": config.epochs,
+        "best_epoch": history.get("best_epoch"),
+        "units": result["units"],
+        "dtwd_mean": result["dtwd_mean"],
+        "dtwd_std": result["dtwd_std"],
+        "convergence_ratio": result["convergence_ratio"],
+        "convergence_ratio_control": result["convergence_ratio_control"],
+        "grid_rollouts_finite": result["grid_rollouts_finite"],
+        "grid_rollouts_control_diverged": result["grid_rollouts_control_diverged"],
+    }
+    if ensemble > 1 and dataset.dim == 2:
+        row["sigma_x_spearman"] = gcf.evaluate.uncertainty_map(model, dataset)["spearman"]
+    row["seconds_total"] = time.perf_counter() - t0
+    return row
+
+
+def markdown(results, config) -> str:
+    lines = [
+        "# Fit and reach",
+        "",
+        "`python benchmarks/fit_and_reach.py`: the `gcf train` defaults on every dataset "
+        f"({config.epochs} epochs, N = 5 and a separately trained N = 1). Convergence ratios "
+        "from the 10 × 10 grid of `gcf evaluate` (starts at rest, s = s0), without and with the "
+        "uncertainty-aware control. EF: the official Euclideanizing-Flows code on the same "
+        "demonstrations.",
+        "",
+        "| dataset | DTWD | ratio | ratio, control | N = 1: ratio, control | control's gain | "
+        "ensemble's gain | σ_x rank corr. | train s | EF: DTWD, ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for spec, r in results.items():
+        if "skipped" in r:
+            lines.append(f"| {spec} | skipped: {r['skipped']} | | | | | | | | |")
+            continue
+        e, o = r["ensemble"], r["single"]
+        ef = EF.get(spec)
+        ef_text = f"{ef[0]:.1f} {e['units']}, {ef[1]:.3f}" if ef else "—"
+        rho = e.get("sigma_x_spearman")
+        lines.append(
+            f"| {spec} | {e['dtwd_mean']:.1f} ± {e['dtwd_std']:.1f} {e['units']} | "
+            f"{e['convergence_ratio']:.3f} | {e['convergence_ratio_control']:.3f} | "
+            f"{o['convergence_ratio']:.3f}, {o['convergence_ratio_control']:.3f} | "
+            f"{e['convergence_ratio_control'] - e['convergence_ratio']:+.3f} | "
+            f"{e['convergence_ratio_control'] - o['convergence_ratio_control']:+.3f} | "
+            f"{'—' if rho is None else f'{rho:.2f}'} | {e['train_seconds']:.0f} | {ef_text} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--datasets", nargs="+", default=DATASETS, help="dataset specs")
+    parser.add_argument("--epochs", type=int, default=None, help="default: the demo's")
+    parser.add_argument("--digilets", default=os.environ.get("GCF_DIGILETS_DIR", str(DIGILETS)))
+    parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
+    parser.add_argument("--runs", default=None, help="where to keep the trained runs (default: a temporary folder)")
+    parser.add_argument("--quick", action="store_true", help="a few epochs on one dataset, for the tests")
+    args = parser.parse_args(argv)
+
+    config = configuration("demo", epochs=args.epochs)
+    datasets = args.datasets
+    if args.quick:
+        config = dataclasses.replace(config, epochs=args.epochs or 4, chunk=2)
+        datasets = ["damped_oscillator"] if args.datasets == DATASETS else args.datasets
+    config = dataclasses.replace(config, progress=not args.quick)
+    runs = pathlib.Path(args.runs or tempfile.mkdtemp(prefix="fit_and_reach_"))
+    results = {}
+    for spec in datasets:
+        root = None
+        if spec.startswith("digilets"):
+            if not pathlib.Path(args.digilets).is_dir():
+                results[spec] = {"skipped": f"DigiLeTs not found at {args.digilets}"}
+                print(f"{spec}: skipped, DigiLeTs not found at {args.digilets}", flush=True)
+                continue
+            root = args.digilets
+        name = spec.replace(":", "_")
+        rows = {
+            "ensemble": measure(spec, runs / name, config=config, ensemble=DEMO_MODEL["ensemble"], root=root),
+            "single": measure(spec, runs / f"{name}_single", config=config, ensemble=1, root=root),
+        }
+        results[spec] = rows
+        e, o = rows["ensemble"], rows["single"]
+        print(
+            f"{spec}: DTWD {e['dtwd_mean']:.1f} ± {e['dtwd_std']:.1f} {e['units']}, ratio "
+            f"{e['convergence_ratio']:.3f} / {e['convergence_ratio_control']:.3f} with control "
+            f"(one member {o['convergence_ratio']:.3f} / {o['convergence_ratio_control']:.3f}), "
+            f"σ_x rank corr. {e.get('sigma_x_spearman', float('nan')):.2f}, "
+            f"trained in {e['train_seconds']:.0f} s",
+            flush=True,
+        )
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    record = {
+        "config": dataclasses.asdict(config),
+        "model": {k: v for k, v in DEMO_MODEL.items()},
+        "ef_reference": {k: {"dtwd": v[0], "convergence_ratio": v[1]} for k, v in EF.items()},
+        "results": results,
+    }
+    (out / "fit_and_reach.json").write_text(json.dumps(record, indent=2))
+    (out / "fit_and_reach.md").write_text(markdown(results, config))
+    print(f"wrote {out / 'fit_and_reach.json'} and {out / 'fit_and_reach.md'}")
+    return record
+
+
+if __name__ == "__main__":
+    main()

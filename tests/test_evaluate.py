@@ -1,0 +1,53 @@
+"""Scoring a model on its data: start states, the grid, control, the uncertainty map."""
+
+import jax.random as jr
+import numpy as np
+import pytest
+
+import gcf_jax as gcf
+
+from helpers import synthetic
+
+
+@pytest.fixture(scope="module")
+def lasa():
+    return gcf.data.lasa("Leaf_2")
+
+
+def test_grid_starts_lie_on_the_start_manifold(lasa):
+    starts = gcf.evaluate.grid_starts(lasa, n=4)
+    d = lasa.dim
+    assert starts.shape == (16, 2 * d + 1)
+    # At rest, with the action every demonstration starts with: not s = 0.
+    assert np.all(starts[:, d : 2 * d] == 0.0)
+    assert np.allclose(starts[:, -1], [x[0, -1] for x in lasa.states][0])  # as the data's
+    assert np.all(starts[:, -1] == lasa.meta["s0"]) and lasa.meta["s0"] > 0
+
+
+def test_evaluate_with_and_without_control():
+    dataset, _ = synthetic()
+    model = gcf.GCF(2, key=jr.key(0), ensemble=2, num_flows=2, features=16)
+    model, _ = gcf.fit(model, dataset, gcf.TrainConfig(epochs=20, chunk=10, lr=1e-2, progress=False))
+    plain = gcf.evaluate.evaluate(model, dataset, grid=2, control=False)
+    assert "convergence_ratio_control" not in plain
+    config = gcf.evaluate.control_config(model, dataset, iterations=1)
+    assert config.dt == pytest.approx(gcf.evaluate.rollout_duration(dataset) / 299)
+    both = gcf.evaluate.evaluate(model, dataset, grid=2, control=config)
+    assert both["dtwd"] == plain["dtwd"] and both["convergence_ratio"] == plain["convergence_ratio"]
+    assert 0.0 <= both["convergence_ratio_control"] <= 1.0
+    assert len(both["convergence_ratios_control"]) == 4
+    with pytest.raises(ValueError, match="control"):
+        gcf.evaluate.evaluate(model, dataset, grid=2, control="yes")
+
+
+def test_uncertainty_map_ranks_distance():
+    dataset, _ = synthetic()
+    model = gcf.GCF(2, key=jr.key(1), ensemble=3, num_flows=2, features=16)
+    unc = gcf.evaluate.uncertainty_map(model, dataset, n=8)
+    assert unc["sigma_x"].shape == (64,) and unc["distance"].shape == (64,)
+    assert -1.0 <= unc["spearman"] <= 1.0
+    # The distances are those of the grid positions to the nearest demonstration sample.
+    positions = np.concatenate(dataset.positions)
+    i = int(np.argmax(unc["distance"]))
+    nearest = np.min(np.linalg.norm(positions - unc["positions"][i], axis=1))
+    assert unc["distance"][i] == pytest.approx(nearest, rel=1e-5)

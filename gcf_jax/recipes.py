@@ -107,6 +107,21 @@ def default_run_dir(name: str) -> pathlib.Path:
     return pathlib.Path.cwd() / "gcf_runs" / name
 
 
+def prepare_run_dir(out) -> pathlib.Path:
+    """Make the run directory `out` (and its parents) and check that it can be written,
+    before any training: a run must not train to the end and then fail to save."""
+    out = pathlib.Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"`out` {str(out)!r} is a file; expected a directory for the run.")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        write_atomic(out / ".write-check", lambda f: f.write(b""))
+        (out / ".write-check").unlink()
+    except OSError as err:
+        raise ValueError(f"`out` {str(out)!r} cannot be written: {err.strerror or err}.") from None
+    return out
+
+
 def save_run(out, model: GCF, spec: str, *, root: str | None = None) -> pathlib.Path:
     """Save `model` and the spec of its dataset to `out`, as `gcf train` does, so that
     `gcf evaluate/predict/rollout out` find both."""
@@ -145,6 +160,7 @@ def train_run(
     model, dataset, history, seconds = gcf.recipes.train_run("lasa:Snake", "snake/")
     ```
     """
+    out = prepare_run_dir(out)
     dataset = load_dataset(spec, root=root)
     model = GCF(dataset.dim, key=jr.key(seed), **{**DEMO_MODEL, **model_kwargs})
     config = configuration("demo", seed=seed) if config is None else config

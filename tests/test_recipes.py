@@ -41,3 +41,12 @@ def test_run_round_trip(tmp_path):
 def test_default_run_dir_is_under_the_working_directory(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert recipes.default_run_dir("x") == tmp_path / "gcf_runs" / "x"
+
+
+def test_an_unwritable_run_directory_fails_before_training(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    for out in (blocker, blocker / "run"):
+        with pytest.raises(ValueError, match="out"):
+            recipes.train_run("damped_oscillator", out, ensemble=1, num_flows=1, features=4,
+                              config=gcf.TrainConfig(epochs=10**6))

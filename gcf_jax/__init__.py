@@ -37,6 +37,7 @@ from ._loss import (
     GCFLoss as GCFLoss,
     gcf_loss as gcf_loss,
     goal_loss as goal_loss,
+    reach_loss as reach_loss,
 )
 from ._model import GCF as GCF, GCFConfig as GCFConfig, single_member as single_member
 from ._normaliser import Normaliser as Normaliser

@@ -109,6 +109,38 @@ def gcf_loss(
     return loss
 
 
+def reach_loss(
+    model: GCF, batch: Batch, key: PRNGKeyArray, *, starts: int = 16, steps: int = 60,
+    margin: float = 0.1,
+) -> Float[Array, ""]:
+    """Mean squared distance to the nearest demonstration position along the model's
+    predictions from random starts (`TrainConfig.w_reach`).
+
+    `starts` positions are drawn uniformly in the data's bounding box enlarged by `margin`,
+    at rest and with the demonstrations' mean initial action (start states built like
+    data states), and predicted as `GCF.predict` does over 1.5× the longest demonstration in
+    `steps` steps. The term is small when rollouts from anywhere near the data join it soon
+    and stay on it: a smooth stand-in for the convergence ratio.
+    """
+    d = model.d
+    q_data = batch.states[..., :d].reshape(-1, d)
+    valid = batch.mask.reshape(-1)
+    lo = jnp.min(jnp.where(valid[:, None], q_data, jnp.inf), axis=0) - margin
+    hi = jnp.max(jnp.where(valid[:, None], q_data, -jnp.inf), axis=0) + margin
+    q0 = lo + jr.uniform(key, (starts, d), q_data.dtype) * (hi - lo)
+    s0 = jnp.broadcast_to(jnp.mean(batch.states[:, 0, -1]), (starts, 1))
+    x0 = jnp.concatenate([q0, jnp.zeros_like(q0), s0], axis=-1)
+    duration = 1.5 * jnp.max(jnp.sum(batch.dts, axis=1))
+    dts = jnp.full((steps,), duration / steps, q_data.dtype)
+    H, rate = model.latent, model.config.latent_rate
+    z0 = jax.vmap(model.encode_mean_normalised)(x0)
+    zs = jax.vmap(lambda z: latent_rollout(H, z, dts, rate=rate))(z0)
+    S, T, D = zs.shape
+    q = jnp.mean(jax.vmap(model.decode_normalised)(zs.reshape(S * T, D)), axis=1)[:, :d]
+    dist2 = jnp.sum((q[:, None, :] - q_data[None, :, :]) ** 2, axis=-1)
+    return jnp.mean(jnp.min(jnp.where(valid[None, :], dist2, jnp.inf), axis=1))
+
+
 def goal_loss(model: GCF, batch: Batch) -> Float[Array, ""]:
     """`|q(φ_n⁻¹(0)) - q_goal|² + |p(φ_n⁻¹(0))|²`, mean over members: the decoded latent
     attractor at the demonstrations' mean final position, at rest (`TrainConfig.w_goal`)."""
@@ -132,10 +164,12 @@ class LossWeights:
     w_s: float = 1.0
     w_goal: float = 0.0
     decoders: str = "drawn"
+    w_reach: float = 0.0
 
     def __post_init__(self):
         check_nonnegative(
-            w_x=self.w_x, w_z=self.w_z, w_q=self.w_q, w_p=self.w_p, w_s=self.w_s, w_goal=self.w_goal
+            w_x=self.w_x, w_z=self.w_z, w_q=self.w_q, w_p=self.w_p, w_s=self.w_s,
+            w_goal=self.w_goal, w_reach=self.w_reach,
         )
         check_choice("decoders", self.decoders, DECODERS)
 
@@ -157,14 +191,19 @@ class GCFLoss(LossWeights):
         self, model: GCF, batch: Batch, key: PRNGKeyArray, horizon: Array | None
     ) -> Float[Array, ""]:
         N = model.ensemble
+        # Split only when both need randomness: Algorithm 2's draws stay those of `key`.
+        k_decoders, k_reach = jr.split(key) if self.w_reach else (key, None)
         if self.decoders == "drawn":
-            decoders = jr.randint(key, (N,), 0, N)
+            decoders = jr.randint(k_decoders, (N,), 0, N)
         else:
             decoders = jnp.arange(N) if self.decoders == "own" else None
-        return gcf_loss(
+        loss = gcf_loss(
             model, batch, decoders, horizon, w_x=self.w_x, w_z=self.w_z,
             parts=(self.w_q, self.w_p, self.w_s), w_goal=self.w_goal,
         )  # fmt: skip
+        if self.w_reach:
+            loss = loss + self.w_reach * reach_loss(model, batch, k_reach)
+        return loss
 
 
 @functools.singledispatch

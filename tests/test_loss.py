@@ -78,3 +78,28 @@ def test_whole_trajectories_without_latent_term_encode_only_the_starts(data):
     assert float(c) > float(gcf.gcf_loss(model, batch, None, None, w_z=0.0))
 
 
+
+
+def test_reach_term_is_the_distance_of_predictions_to_the_data(data):
+    model = gcf.GCF(2, key=jr.key(11), **TOY)
+    batch = gcf.make_batch(data.states, data.times)
+    key = jr.key(3)
+    value = float(gcf.reach_loss(model, batch, key, starts=3, steps=5, margin=0.1))
+    # The same by hand: starts drawn in the box, at rest with the data's s0, predicted.
+    q = np.concatenate(data.positions)
+    lo, hi = q.min(0) - 0.1, q.max(0) + 0.1
+    q0 = lo + np.asarray(jr.uniform(key, (3, 2))) * (hi - lo)
+    s0 = np.mean([x[0, -1] for x in data.states])
+    duration = 1.5 * max(float(t[-1] - t[0]) for t in data.times)
+    ts = jnp.linspace(0.0, duration, 6)
+    expected = []
+    for start in q0:
+        x0 = jnp.asarray(np.concatenate([start, [0.0, 0.0, s0]]), jnp.float32)
+        path = np.asarray(model.predict_normalised(x0, ts))[:, :2]
+        expected.append(np.min(np.sum((path[:, None] - q[None]) ** 2, -1), axis=1))
+    assert np.isclose(value, np.mean(expected), rtol=1e-4)
+    # As a term of the training loss: `w_reach` adds it.
+    plain = gcf.GCFLoss(decoders="all", w_z=0.0)
+    with_reach = gcf.GCFLoss(decoders="all", w_z=0.0, w_reach=2.0)
+    full = jnp.asarray(batch.states.shape[1])
+    assert float(with_reach(model, batch, key, full)) > float(plain(model, batch, key, full))

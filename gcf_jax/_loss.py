@@ -17,7 +17,7 @@ import jax.random as jr
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._batch import Batch
-from ._checks import check_choice, check_nonnegative
+from ._checks import check_choice, check_count, check_nonnegative
 from ._integrate import latent_rollout, latent_step, shooting_rollout
 from ._model import GCF
 
@@ -70,6 +70,7 @@ def gcf_loss(
     w_z: float = 0.01,
     parts: tuple[float, float, float] = (1.0, 1.0, 1.0),
     w_goal: float = 0.0,
+    w_spread: float = 0.0,
 ) -> Float[Array, ""]:
     """The loss of paper eq. 10, mean over time steps, trajectories and members.
 
@@ -82,7 +83,9 @@ def gcf_loss(
     trajectory length is the plain eq. 10). With `horizon=None` and `w_z=0` only the initial
     states are encoded: nothing else needs them. `parts` weighs the position, momentum and
     action errors of the ambient term (`TrainConfig.w_q/w_p/w_s`); `w_goal` weighs the
-    attractor term (`TrainConfig.w_goal`).
+    attractor term (`TrainConfig.w_goal`); `w_spread` (with `decoders=None`) the members'
+    variance about their mean decoding of the latent path, every component weighed alike
+    (`TrainConfig.w_spread`).
     """
     params, static = eqx.partition(model.maps, eqx.is_array)
     H, rate = model.latent, model.config.latent_rate
@@ -93,7 +96,13 @@ def gcf_loss(
     if decoders is None:
         zbar = jax.vmap(lambda p: _encode(maps(p), batch, first))(params)
         zs = _latent(H, rate, jnp.mean(zbar, axis=0), batch, horizon)
-        losses = jax.vmap(lambda p, zb: error(_decode(maps(p), zs), zs, zb))(params, zbar)
+        if not w_spread:
+            losses = jax.vmap(lambda p, zb: error(_decode(maps(p), zs), zs, zb))(params, zbar)
+        else:
+            xhat = jax.vmap(lambda p: _decode(maps(p), zs))(params)
+            losses = jax.vmap(lambda xh, zb: error(xh, zs, zb))(xhat, zbar)
+            spread = jnp.sum(jnp.var(xhat, axis=0), axis=-1)
+            losses = losses + w_spread * jnp.sum(jnp.where(batch.mask, spread, 0.0)) / jnp.sum(batch.mask)
     else:
 
         def member_loss(enc_p, dec_p):
@@ -135,8 +144,10 @@ def reach_loss(
     H, rate = model.latent, model.config.latent_rate
     z0 = jax.vmap(model.encode_mean_normalised)(x0)
     zs = jax.vmap(lambda z: latent_rollout(H, z, dts, rate=rate))(z0)
-    S, T, D = zs.shape
-    q = jnp.mean(jax.vmap(model.decode_normalised)(zs.reshape(S * T, D)), axis=1)[:, :d]
+    # Members outside, one flat batch of states inside: the layout `gcf_loss` decodes with.
+    params, static = eqx.partition(model.maps, eqx.is_array)
+    decoded = jax.vmap(lambda p: _decode(eqx.combine(p, static), zs))(params)
+    q = jnp.mean(decoded, axis=0)[..., :d].reshape(-1, d)
     dist2 = jnp.sum((q[:, None, :] - q_data[None, :, :]) ** 2, axis=-1)
     return jnp.mean(jnp.min(jnp.where(valid[None, :], dist2, jnp.inf), axis=1))
 
@@ -165,13 +176,17 @@ class LossWeights:
     w_goal: float = 0.0
     decoders: str = "drawn"
     w_reach: float = 0.0
+    reach_starts: int = 16
+    reach_steps: int = 60
+    w_spread: float = 0.0
 
     def __post_init__(self):
         check_nonnegative(
             w_x=self.w_x, w_z=self.w_z, w_q=self.w_q, w_p=self.w_p, w_s=self.w_s,
-            w_goal=self.w_goal, w_reach=self.w_reach,
+            w_goal=self.w_goal, w_reach=self.w_reach, w_spread=self.w_spread,
         )
         check_choice("decoders", self.decoders, DECODERS)
+        check_count(reach_starts=self.reach_starts, reach_steps=self.reach_steps)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -199,10 +214,12 @@ class GCFLoss(LossWeights):
             decoders = jnp.arange(N) if self.decoders == "own" else None
         loss = gcf_loss(
             model, batch, decoders, horizon, w_x=self.w_x, w_z=self.w_z,
-            parts=(self.w_q, self.w_p, self.w_s), w_goal=self.w_goal,
+            parts=(self.w_q, self.w_p, self.w_s), w_goal=self.w_goal, w_spread=self.w_spread,
         )  # fmt: skip
         if self.w_reach:
-            loss = loss + self.w_reach * reach_loss(model, batch, k_reach)
+            loss = loss + self.w_reach * reach_loss(
+                model, batch, k_reach, starts=self.reach_starts, steps=self.reach_steps
+            )
         return loss
 
 

@@ -4,8 +4,9 @@ The command line, the benchmarks and the examples take their configurations and 
 directories from here, so that each is written once:
 
 - `load_dataset(spec)`: a dataset from a spec such as `lasa:Leaf_2`.
-- `DEMO_MODEL`, `configuration(name)`: the model and training of `gcf demo` (`"demo"`) and
-  the paper's Algorithm 2 with eq. 10's latent term (`"algorithm2"`).
+- `DEMO_MODEL`, `configuration(name)`: the model and training of `gcf demo` and `gcf train`
+  (`"demo"`), the paper's Algorithm 2 with eq. 10's latent term on the demo's schedule
+  (`"algorithm2"`), and the paper's training as printed (`"paper"`).
 - `train_run`, `save_run`, `load_run`, `load_or_train`: a trained model with the spec of its
   dataset, in a directory that `gcf evaluate/predict/rollout` read.
 """
@@ -34,10 +35,11 @@ DEMO_MODEL = dict(ensemble=5, num_flows=12, features=200, shared_features=False,
 # behind each setting.
 _CONFIGURATIONS = {
     # Every member decodes the latent path from the mean encoding, as `predict` does; the
-    # position errors weigh most (demonstrations pass the same place at different speeds).
+    # position errors weigh most (demonstrations pass the same place at different speeds);
+    # the reach term trains the predictions from random starts at rest to join the data.
     "demo": dict(
-        epochs=600, lr=1e-2, chunk=25, decoders="all", keep_best=True,
-        w_z=0.0, w_p=0.01, w_s=0.1, w_goal=0.1,
+        epochs=650, lr=1e-2, chunk=25, decoders="all", keep_best=True,
+        w_z=0.0, w_p=0.01, w_s=0.1, w_goal=0.1, w_reach=0.5, reach_starts=8, reach_steps=30,
     ),
     # The paper's Algorithm 2 (decoders drawn with replacement) with eq. 10's latent term,
     # on the demo's schedule.
@@ -45,14 +47,17 @@ _CONFIGURATIONS = {
         epochs=600, lr=1e-2, chunk=25, decoders="drawn", keep_best=True,
         w_z=0.01, w_p=0.01, w_s=0.1, w_goal=0.1,
     ),
+    # The paper's training as printed: Algorithm 2, eq. 10 with equal weights, App. C.2's
+    # optimiser and 5000 epochs (`TrainConfig`'s defaults).
+    "paper": dict(),
 }
 CONFIGURATIONS = tuple(_CONFIGURATIONS)
 DEMO_EPOCHS = _CONFIGURATIONS["demo"]["epochs"]
 
 
 def configuration(name: str = "demo", *, epochs: int | None = None, seed: int = 0) -> TrainConfig:
-    """The named training configuration (`"demo"` or `"algorithm2"`), with `epochs` and
-    `seed` if given.
+    """The named training configuration (`"demo"`, `"algorithm2"` or `"paper"`), with
+    `epochs` and `seed` if given.
 
     ```python
     config = gcf.recipes.configuration("demo", epochs=300)

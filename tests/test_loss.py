@@ -103,3 +103,20 @@ def test_reach_term_is_the_distance_of_predictions_to_the_data(data):
     with_reach = gcf.GCFLoss(decoders="all", w_z=0.0, w_reach=2.0)
     full = jnp.asarray(batch.states.shape[1])
     assert float(with_reach(model, batch, key, full)) > float(plain(model, batch, key, full))
+
+
+def test_spread_term_is_the_members_variance(data):
+    model = gcf.GCF(2, key=jr.key(12), **TOY)
+    batch = gcf.make_batch(data.states, data.times)
+    full = jnp.asarray(batch.states.shape[1])
+    base = float(gcf.gcf_loss(model, batch, None, full, w_z=0.0, parts=(1.0, 0.01, 0.1)))
+    spread = float(gcf.gcf_loss(model, batch, None, full, w_z=0.0, parts=(1.0, 0.01, 0.1), w_spread=1.0))
+    # With unit part weights the mean squared error over members is the prediction's error
+    # plus the members' variance: the spread term is that variance, every component alike.
+    unit = float(gcf.gcf_loss(model, batch, None, full, w_z=0.0))
+    prediction = []
+    for x, t in zip(data.states, data.times):
+        x, t = jnp.asarray(x), jnp.asarray(t)
+        prediction.append(jnp.sum((model.predict_normalised(x[0], t) - x) ** 2, axis=-1))
+    variance = unit - float(jnp.mean(jnp.concatenate(prediction)))
+    assert np.isclose(spread - base, variance, rtol=1e-3)

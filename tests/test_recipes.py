@@ -13,6 +13,7 @@ def test_named_configurations():
     demo = recipes.configuration("demo")
     assert demo.epochs == recipes.DEMO_EPOCHS and demo.decoders == "all"
     assert recipes.configuration("algorithm2").decoders == "drawn"
+    assert recipes.configuration("paper") == gcf.TrainConfig()
     assert recipes.configuration("demo", epochs=7, seed=3).epochs == 7
     with pytest.raises(ValueError, match="epochs"):
         recipes.configuration("demo", epochs=0)

@@ -1,8 +1,10 @@
-"""Shared fixtures: PRNG keys and a float64 switch for one test."""
+"""Shared fixtures: PRNG keys, a float64 switch for one test, the synthetic demonstrations."""
 
 import jax
 import jax.random as jr
 import pytest
+
+from helpers import synthetic
 
 
 @pytest.fixture
@@ -26,3 +28,9 @@ def x64():
         yield
     finally:
         jax.config.update("jax_enable_x64", previous)
+
+
+@pytest.fixture(scope="session")
+def data():
+    """Demonstrations that are the image of the damped latent flow under a known map."""
+    return synthetic()[0]

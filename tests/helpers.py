@@ -10,6 +10,9 @@ import gcf_jax as gcf
 from gcf_jax.canonical import Normaliser
 from gcf_jax.data import Dataset
 
+# A toy ensemble: quick to compile, enough to exercise every path.
+TOY = dict(ensemble=2, num_flows=2, features=16)
+
 
 def tree_allclose(x, y, *, rtol=1e-5, atol=1e-8) -> bool:
     """Whether two PyTrees have the same structure and allclose array leaves."""

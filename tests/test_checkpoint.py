@@ -10,15 +10,7 @@ import pytest
 
 import gcf_jax as gcf
 
-from helpers import synthetic, tree_allclose
-
-TOY = dict(ensemble=2, num_flows=2, features=16)
-
-
-@pytest.fixture(scope="module")
-def data():
-    return synthetic()[0]
-
+from helpers import TOY, tree_allclose
 
 def test_save_load_predicts_the_same(tmp_path, data):
     fitted = gcf.GCF(2, key=jr.key(9), **TOY)

@@ -16,12 +16,6 @@ from gcf_jax._model import single_member
 from gcf_jax.control import ControlConfig, Obstacle
 from gcf_jax.evaluate import generalisation, grid_starts
 
-from helpers import synthetic
-
-
-@pytest.fixture(scope="module")
-def data():
-    return synthetic()[0]
 
 
 @pytest.fixture(scope="module")

@@ -4,19 +4,10 @@ import jax
 import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
-import pytest
 
 import gcf_jax as gcf
 
-from helpers import synthetic
-
-TOY = dict(ensemble=2, num_flows=2, features=16)
-
-
-@pytest.fixture(scope="module")
-def data():
-    return synthetic()[0]
-
+from helpers import TOY
 
 def test_part_weights_and_goal_term(data):
     model = gcf.GCF(2, key=jr.key(3), **TOY)

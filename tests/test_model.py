@@ -10,15 +10,7 @@ import gcf_jax as gcf
 from gcf_jax import _flow
 from gcf_jax.canonical import Normaliser
 
-from helpers import synthetic, tree_allclose
-
-TOY = dict(ensemble=2, num_flows=2, features=16)
-
-
-@pytest.fixture(scope="module")
-def data():
-    return synthetic()[0]
-
+from helpers import TOY, tree_allclose
 
 def test_predict_calls_networks_once_each_way(monkeypatch):
     model = gcf.GCF(2, key=jr.key(5), **TOY)

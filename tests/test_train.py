@@ -11,15 +11,7 @@ import pytest
 import gcf_jax as gcf
 from gcf_jax import _train
 
-from helpers import synthetic, tree_allclose
-
-TOY = dict(ensemble=2, num_flows=2, features=16)
-
-
-@pytest.fixture(scope="module")
-def data():
-    return synthetic()[0]
-
+from helpers import TOY, tree_allclose
 
 @pytest.fixture(scope="module")
 def trained(data, tmp_path_factory):

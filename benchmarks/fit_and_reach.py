@@ -131,10 +131,16 @@ def main(argv=None):
                 continue
             root = args.digilets
         name = spec.replace(":", "_")
-        rows = {
-            "ensemble": measure(spec, runs / name, config=config, ensemble=DEMO_MODEL["ensemble"], root=root),
-            "single": measure(spec, runs / f"{name}_single", config=config, ensemble=1, root=root),
-        }
+        try:
+            rows = {
+                "ensemble": measure(spec, runs / name, config=config, ensemble=DEMO_MODEL["ensemble"], root=root),
+                "single": measure(spec, runs / f"{name}_single", config=config, ensemble=1, root=root),
+            }
+        except ValueError as err:  # recorded, and the next dataset runs
+            results[spec] = {"skipped": f"{type(err).__name__}: {err}"}
+            print(f"{spec}: failed: {err}", flush=True)
+            write(args.out, results, config)
+            continue
         results[spec] = rows
         e, o = rows["ensemble"], rows["single"]
         print(
@@ -145,7 +151,12 @@ def main(argv=None):
             f"trained in {e['train_seconds']:.0f} s",
             flush=True,
         )
-    out = pathlib.Path(args.out)
+        write(args.out, results, config)  # after every dataset: a long run keeps what it measured
+    return write(args.out, results, config, say=True)
+
+
+def write(out, results, config, *, say=False):
+    out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     record = {
         "config": dataclasses.asdict(config),
@@ -155,7 +166,8 @@ def main(argv=None):
     }
     (out / "fit_and_reach.json").write_text(json.dumps(record, indent=2))
     (out / "fit_and_reach.md").write_text(markdown(results, config))
-    print(f"wrote {out / 'fit_and_reach.json'} and {out / 'fit_and_reach.md'}")
+    if say:
+        print(f"wrote {out / 'fit_and_reach.json'} and {out / 'fit_and_reach.md'}")
     return record
 
 

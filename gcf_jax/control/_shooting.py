@@ -89,8 +89,12 @@ def uncertainty_floor(model: GCF, dataset, *, quantile: float = 0.95) -> float:
             f"`dataset` must have states of width {2 * model.d + 1} like the model, "
             f"got {states.shape[-1]}."
         )
-    sigma = _sigma_on_states(model, states)
-    return float(np.quantile(np.asarray(sigma), quantile))
+    sigma = np.asarray(_sigma_on_states(model, states))
+    finite = np.isfinite(sigma)
+    if not finite.any():
+        raise ValueError("`model`'s uncertainty is not finite on any state of `dataset`.")
+    # States where the maps overflow say nothing about the ensemble's level on the data.
+    return float(np.quantile(sigma[finite], quantile))
 
 
 @eqx.filter_jit

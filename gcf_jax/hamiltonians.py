@@ -42,7 +42,7 @@ class AbstractHamiltonian(eqx.Module):
 
     @abc.abstractmethod
     def __call__(self, x: Float[Array, " D"]) -> Float[Array, ""]:
-        raise NotImplementedError
+        """The Hamiltonian's value at one state."""
 
     def params(self) -> dict:
         return {}
@@ -54,7 +54,6 @@ class AbstractSplitHamiltonian(AbstractHamiltonian):
     @abc.abstractmethod
     def potential_flow(self, x: Float[Array, " D"], t) -> Float[Array, " D"]:
         """The exact time-`t` contact flow of `U` from `x`."""
-        raise NotImplementedError
 
 
 def kinetic_flow(x: Float[Array, " D"], t) -> Float[Array, " D"]:

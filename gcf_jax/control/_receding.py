@@ -117,6 +117,14 @@ def _rollout_many(model, x0s, steps, config, obstacle, control, optimizer):
     return jax.vmap(one)(x0s)
 
 
+def _check_rollout(model, steps, config, obstacle) -> None:
+    # The arguments that `rollout` and `rollout_many` share.
+    check_type("model", model, GCF, "gcf.GCF")
+    check_type("config", config, ControlConfig, "gcf.control.ControlConfig")
+    check_count(steps=steps)
+    check_obstacle(model, obstacle)
+
+
 def rollout(
     model: GCF,
     x0: ArrayLike,
@@ -156,10 +164,7 @@ def rollout(
     result.positions        # (251, 2), normalised
     ```
     """
-    check_type("model", model, GCF, "gcf.GCF")
-    check_type("config", config, ControlConfig, "gcf.control.ControlConfig")
-    check_count(steps=steps)
-    check_obstacle(model, obstacle)
+    _check_rollout(model, steps, config, obstacle)
     D = 2 * model.d + 1
     x0 = check_vector(x0, "x0", D)
     if not normalised:
@@ -194,10 +199,7 @@ def rollout_many(
     results.positions       # (B, 251, 2)
     ```
     """
-    check_type("model", model, GCF, "gcf.GCF")
-    check_type("config", config, ControlConfig, "gcf.control.ControlConfig")
-    check_count(steps=steps)
-    check_obstacle(model, obstacle)
+    _check_rollout(model, steps, config, obstacle)
     D = 2 * model.d + 1
     x0s = jnp.asarray(x0s, dtype=jnp.result_type(float))
     if x0s.ndim != 2 or x0s.shape[1] != D:

@@ -14,6 +14,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.random as jr
+import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
 from ._batch import Batch
@@ -46,18 +47,24 @@ def _latent(H, rate, zbar, batch: Batch, horizon) -> Float[Array, "B T D"]:
     return jax.vmap(lambda zb, dt: shooting_rollout(step, zb, dt, horizon))(zbar, batch.dts)
 
 
-def _error(xhat, zs, zbar, batch: Batch, w_x, w_z, parts) -> Float[Array, ""]:
-    """Eq. 10 for one decoded trajectory set, mean over the unmasked states of the batch.
+def _scored(length: int, stride: int) -> np.ndarray:
+    """The time indices that the error compares: every `stride`-th, and always the last
+    (padded steps repeat a demonstration's final state, so every end is scored)."""
+    return np.unique(np.append(np.arange(0, length, stride), length - 1))
+
+
+def _error(xhat, zs, zbar, states, mask, w_x, w_z, parts) -> Float[Array, ""]:
+    """Eq. 10 for one decoded trajectory set, mean over the unmasked `states`.
     `parts = (w_q, w_p, w_s)` weighs the components of the ambient error."""
-    d = (batch.states.shape[-1] - 1) // 2
+    d = (states.shape[-1] - 1) // 2
     w_q, w_p, w_s = parts
     weights = jnp.concatenate(
         [jnp.full((d,), w_q), jnp.full((d,), w_p), jnp.full((1,), w_s)]
-    ).astype(batch.states.dtype)
-    err = w_x * jnp.sum(weights * (xhat - batch.states) ** 2, axis=-1)
+    ).astype(states.dtype)
+    err = w_x * jnp.sum(weights * (xhat - states) ** 2, axis=-1)
     if w_z:
         err = err + w_z * jnp.sum((zs - zbar) ** 2, axis=-1)
-    return jnp.sum(jnp.where(batch.mask, err, 0.0)) / jnp.sum(batch.mask)
+    return jnp.sum(jnp.where(mask, err, 0.0)) / jnp.sum(mask)
 
 
 def gcf_loss(
@@ -71,6 +78,7 @@ def gcf_loss(
     parts: tuple[float, float, float] = (1.0, 1.0, 1.0),
     w_goal: Real = 0.0,
     w_spread: Real = 0.0,
+    stride: int = 1,
 ) -> Float[Array, ""]:
     """The loss of paper eq. 10, mean over time steps, trajectories and members.
 
@@ -85,29 +93,37 @@ def gcf_loss(
     action errors of the ambient term (`TrainConfig.w_q/w_p/w_s`); `w_goal` weighs the
     attractor term (`TrainConfig.w_goal`); `w_spread` (with `decoders=None`) the members'
     variance about their mean decoding of the latent path, every component weighed alike
-    (`TrainConfig.w_spread`).
+    (`TrainConfig.w_spread`). `stride` compares every `stride`-th state and the last of
+    each padded trajectory (`TrainConfig.stride`); the latent flow still steps through all.
     """
     params, static = eqx.partition(model.maps, eqx.is_array)
     H, rate = model.latent, model.config.latent_rate
     maps = lambda p: eqx.combine(p, static)
-    error = lambda xhat, zs, zbar: _error(xhat, zs, zbar, batch, w_x, w_z, parts)
     first = horizon is None and not w_z
+    # The decodings are nearly all of an epoch's work: a stride thins them, after the
+    # latent flow has run at the data's own steps.
+    scored = _scored(batch.states.shape[1], stride)
+    thin = lambda a: a if stride == 1 else a[:, scored]
+    states, mask = thin(batch.states), thin(batch.mask)
+    error = lambda xhat, zs, zbar: _error(
+        xhat, zs, zbar if first else thin(zbar), states, mask, w_x, w_z, parts
+    )
 
     if decoders is None:
         zbar = jax.vmap(lambda p: _encode(maps(p), batch, first))(params)
-        zs = _latent(H, rate, jnp.mean(zbar, axis=0), batch, horizon)
+        zs = thin(_latent(H, rate, jnp.mean(zbar, axis=0), batch, horizon))
         if not w_spread:
             losses = jax.vmap(lambda p, zb: error(_decode(maps(p), zs), zs, zb))(params, zbar)
         else:
             xhat = jax.vmap(lambda p: _decode(maps(p), zs))(params)
             losses = jax.vmap(lambda xh, zb: error(xh, zs, zb))(xhat, zbar)
             spread = jnp.sum(jnp.var(xhat, axis=0), axis=-1)
-            losses = losses + w_spread * jnp.sum(jnp.where(batch.mask, spread, 0.0)) / jnp.sum(batch.mask)
+            losses = losses + w_spread * jnp.sum(jnp.where(mask, spread, 0.0)) / jnp.sum(mask)
     else:
 
         def member_loss(enc_p, dec_p):
             zbar = _encode(maps(enc_p), batch, first)
-            zs = _latent(H, rate, zbar, batch, horizon)
+            zs = thin(_latent(H, rate, zbar, batch, horizon))
             return error(_decode(maps(dec_p), zs), zs, zbar)
 
         dec_params = jax.tree.map(lambda a: a[decoders], params)
@@ -166,7 +182,13 @@ def agreement_loss(model: GCF, batch: Batch, key: PRNGKeyArray, *, starts: Integ
     q = states[jr.choice(key, states.shape[0], (starts,), p=p), :d]
     s0 = jnp.broadcast_to(jnp.mean(batch.states[:, 0, -1]), (starts, 1))
     x0 = jnp.concatenate([q, jnp.zeros_like(q), s0], axis=-1)
-    return jnp.mean(jax.vmap(model.sigma_x_normalised)(x0))
+    # `GCF.sigma_x_normalised` of every start, with the members outside and the starts as
+    # one flat batch inside (the layout of `gcf_loss`: about twice as fast as a vmap of it).
+    params, static = eqx.partition(model.maps, eqx.is_array)
+    maps = lambda p: eqx.combine(p, static)
+    z = jnp.mean(jax.vmap(lambda p: jax.vmap(maps(p).forward_unchecked)(x0))(params), axis=0)
+    x = jax.vmap(lambda p: jax.vmap(maps(p).inverse_unchecked)(z))(params)
+    return jnp.mean(jnp.sum(jnp.var(x, axis=0), axis=-1))
 
 
 def goal_loss(model: GCF, batch: Batch) -> Float[Array, ""]:
@@ -198,6 +220,7 @@ class LossWeights:
     w_spread: Real = 0.0
     w_agree: Real = 0.0
     agree_starts: Integer = 64
+    stride: Integer = 1
 
     def __post_init__(self):
         store_scalars(self)
@@ -209,7 +232,7 @@ class LossWeights:
         check_choice("decoders", self.decoders, DECODERS)
         check_count(
             reach_starts=self.reach_starts, reach_steps=self.reach_steps,
-            agree_starts=self.agree_starts,
+            agree_starts=self.agree_starts, stride=self.stride,
         )
 
 
@@ -217,8 +240,8 @@ class LossWeights:
 class GCFLoss(LossWeights):
     """Eq. 10 as a training loss of `gcf.fit` (hashable: it is part of the compiled step).
 
-    **Fields:** `w_x`, `w_z`, `w_q`, `w_p`, `w_s`, `w_goal`, `decoders`: as in
-    `gcf.TrainConfig`. With `decoders="drawn"` each call draws the decoders from `key`.
+    **Fields:** the terms of `gcf.TrainConfig` (`w_x`, `w_z`, `w_q`, `w_p`, `w_s`, `w_goal`,
+    `decoders`, `w_reach`, `w_spread`, `w_agree`, `stride` and their sizes). With `decoders="drawn"` each call draws the decoders from `key`.
 
     ```python
     loss = gcf.GCFLoss(decoders="all", w_z=0.0)
@@ -241,6 +264,7 @@ class GCFLoss(LossWeights):
         loss = gcf_loss(
             model, batch, decoders, horizon, w_x=self.w_x, w_z=self.w_z,
             parts=(self.w_q, self.w_p, self.w_s), w_goal=self.w_goal, w_spread=self.w_spread,
+            stride=self.stride,
         )  # fmt: skip
         if self.w_reach:
             loss = loss + self.w_reach * reach_loss(

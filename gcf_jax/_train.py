@@ -85,6 +85,11 @@ class TrainConfig(LossWeights):
       at demonstration positions drawn each epoch. It ties the members where a user starts
       the skill on the data and leaves them free elsewhere, so that `σ_x` on the start
       manifold grows with the distance from the demonstrations (docs/guide.md).
+    - `stride`: the ambient and latent terms compare every `stride`-th state of each
+      demonstration and its last (default 1: every state, the paper's). The latent flow
+      still steps through every state; only the decodings, nearly all of an epoch's work,
+      are thinned. Densely sampled demonstrations (LASA's 250 states each) lose little
+      with a stride of 2 or 3 (docs/guide.md).
     - `horizon`, `horizon_final`, `horizon_epochs`: multiple shooting. The latent rollout
       restarts from the encoded data every `horizon` steps at first; the horizon grows
       geometrically to `horizon_final` (default: the whole trajectory) over the first

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
+import pytest
 
 import gcf_jax as gcf
 
@@ -111,3 +112,37 @@ def test_spread_term_is_the_members_variance(data):
         prediction.append(jnp.sum((model.predict_normalised(x[0], t) - x) ** 2, axis=-1))
     variance = unit - float(jnp.mean(jnp.concatenate(prediction)))
     assert np.isclose(spread - base, variance, rtol=1e-3)
+
+
+def test_stride_scores_every_kth_state_and_the_last(data):
+    """A stride is the loss of a batch whose other states are masked out: the latent flow
+    still steps through every state, only the comparisons are thinned."""
+    model = gcf.GCF(2, key=jr.key(13), **TOY)
+    batch = gcf.make_batch(data.states, data.times)
+    T = batch.states.shape[1]
+    kept = np.zeros(T, bool)
+    kept[::3] = True
+    kept[-1] = True
+    masked = gcf.Batch(batch.states, batch.dts, batch.mask & jnp.asarray(kept))
+    full = jnp.asarray(T)
+    for decoders, horizon, w_z in ((None, None, 0.0), (jnp.asarray([1, 0]), full, 0.5)):
+        a = gcf.gcf_loss(model, batch, decoders, horizon, w_z=w_z, stride=3)
+        b = gcf.gcf_loss(model, masked, decoders, horizon, w_z=w_z)
+        assert np.isclose(float(a), float(b), rtol=1e-5)
+    assert not np.isclose(float(gcf.gcf_loss(model, batch, None, None, w_z=0.0)), float(a), rtol=1e-3)
+    with pytest.raises(ValueError, match="stride"):
+        gcf.TrainConfig(stride=0)
+
+
+def test_agreement_term_is_the_mean_sigma_x_at_data_starts(data):
+    model = gcf.GCF(2, key=jr.key(14), **TOY)
+    batch = gcf.make_batch(data.states, data.times)
+    key = jr.key(4)
+    value = float(gcf.agreement_loss(model, batch, key, starts=5))
+    # The same by hand: positions drawn from the unmasked states, at rest, the data's s0.
+    states = batch.states.reshape(-1, 5)
+    p = batch.mask.reshape(-1) / jnp.sum(batch.mask)
+    q = states[jr.choice(key, states.shape[0], (5,), p=p), :2]
+    s0 = float(np.mean([x[0, -1] for x in data.states]))
+    x0 = jnp.concatenate([q, jnp.zeros_like(q), jnp.full((5, 1), s0)], axis=-1)
+    assert np.isclose(value, float(jnp.mean(jax.vmap(model.sigma_x_normalised)(x0))), rtol=1e-4)

@@ -26,10 +26,9 @@ from ._model import GCF
 DECODERS = ("drawn", "all", "own")
 
 
-def _encode(encoder, batch: Batch, first: bool) -> Float[Array, "B T D"]:
+def _encode(encoder, states: Float[Array, "B T D"]) -> Float[Array, "B T D"]:
     # The maps run on all states as one flat batch: nested vmaps over (B, T) give XLA's CPU
-    # backend a layout about twice as slow. `first`: only the initial states (`T = 1`).
-    states = batch.states[:, :1] if first else batch.states
+    # backend a layout about twice as slow.
     B, T, D = states.shape
     return jax.vmap(encoder.forward_unchecked)(states.reshape(B * T, D)).reshape(B, T, D)
 
@@ -99,18 +98,21 @@ def gcf_loss(
     params, static = eqx.partition(model.maps, eqx.is_array)
     H, rate = model.latent, model.config.latent_rate
     maps = lambda p: eqx.combine(p, static)
-    first = horizon is None and not w_z
-    # The decodings are nearly all of an epoch's work: a stride thins them, after the
-    # latent flow has run at the data's own steps.
+    # The maps are nearly all of an epoch's work: a stride thins them, after the latent
+    # flow has run at the data's own steps.
     scored = _scored(batch.states.shape[1], stride)
     thin = lambda a: a if stride == 1 else a[:, scored]
     states, mask = thin(batch.states), thin(batch.mask)
-    error = lambda xhat, zs, zbar: _error(
-        xhat, zs, zbar if first else thin(zbar), states, mask, w_x, w_z, parts
-    )
+    # What is encoded: every state for shooting (the rollouts restart from them), the
+    # scored ones for the latent term, else only the initial states (index 0 is scored).
+    if horizon is not None:
+        encoded, thin_zbar = batch.states, thin
+    else:
+        encoded, thin_zbar = (states if w_z else batch.states[:, :1]), (lambda a: a)
+    error = lambda xhat, zs, zbar: _error(xhat, zs, thin_zbar(zbar), states, mask, w_x, w_z, parts)
 
     if decoders is None:
-        zbar = jax.vmap(lambda p: _encode(maps(p), batch, first))(params)
+        zbar = jax.vmap(lambda p: _encode(maps(p), encoded))(params)
         zs = thin(_latent(H, rate, jnp.mean(zbar, axis=0), batch, horizon))
         if not w_spread:
             losses = jax.vmap(lambda p, zb: error(_decode(maps(p), zs), zs, zb))(params, zbar)
@@ -122,7 +124,7 @@ def gcf_loss(
     else:
 
         def member_loss(enc_p, dec_p):
-            zbar = _encode(maps(enc_p), batch, first)
+            zbar = _encode(maps(enc_p), encoded)
             zs = thin(_latent(H, rate, zbar, batch, horizon))
             return error(_decode(maps(dec_p), zs), zs, zbar)
 

@@ -226,13 +226,13 @@ def cmd_demo(args):
 # Flags that set GCF's model or loss: refused for the baselines, which have neither.
 _GCF_FLAGS = (
     "config", "ensemble", "flows", "features", "latent_rate", "latent_damping", "w_z", "w_p",
-    "w_goal", "decoders",
+    "w_goal", "decoders", "stride",
 )  # fmt: skip
 # Flags that set a run's configuration: `--resume` takes it from the run instead.
 _RUN_FLAGS = (
     "model", "dataset", "config", "ensemble", "flows", "features", "lr", "horizon",
     "horizon_epochs", "w_z", "w_p", "w_goal", "decoders", "latent_damping", "latent_rate",
-    "seed", "root", "chunk", "data",
+    "seed", "root", "chunk", "data", "stride",
 )  # fmt: skip
 
 
@@ -271,6 +271,7 @@ def cmd_train(args):
     config = replace(
         base, lr=args.lr, horizon=args.horizon, horizon_epochs=args.horizon_epochs, w_z=args.w_z,
         w_p=args.w_p, w_goal=args.w_goal, decoders=args.decoders, chunk=args.chunk,
+        stride=args.stride,
     )  # fmt: skip
     given = dict(
         ensemble=args.ensemble, num_flows=args.flows, features=args.features,
@@ -548,6 +549,10 @@ def _parser() -> _Parser:
     p.add_argument(
         "--decoders", choices=DECODERS, default=None,
         help=f"ensemble training (TrainConfig.decoders; default {demo.decoders})",
+    )
+    p.add_argument(
+        "--stride", type=_count, default=None,
+        help=f"compare every k-th demonstration state in the loss (TrainConfig.stride; default {demo.stride})",
     )
     p.add_argument("--latent-damping", type=_positive, default=None, help="gamma of the damped latent (default 1)")
     p.add_argument("--latent-rate", type=_positive, default=None, help=f"default {DEMO_MODEL['latent_rate']}")

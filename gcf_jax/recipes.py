@@ -57,11 +57,13 @@ _CONFIGURATIONS = {
     # Every member decodes the latent path from the mean encoding, as `predict` does; the
     # position errors weigh most (demonstrations pass the same place at different speeds);
     # the reach term trains the predictions from random starts at rest to join the data;
-    # the agreement term ties the members where a start lies on the data.
+    # the agreement term ties the members where a start lies on the data; every second
+    # state is compared (LASA's 250 per demonstration are dense: 223 mm against 221 on
+    # Leaf_2, in 206 s instead of 325).
     "demo": dict(
         epochs=650, lr=1e-2, chunk=25, decoders="all", keep_best=True,
         w_z=0.0, w_p=0.01, w_s=0.1, w_goal=0.1, w_reach=0.5, reach_starts=8, reach_steps=30,
-        w_agree=0.3,
+        w_agree=0.3, stride=2,
     ),
     # The paper's Algorithm 2 (decoders drawn with replacement) with eq. 10's latent term,
     # on the demo's schedule.

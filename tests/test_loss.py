@@ -125,7 +125,8 @@ def test_stride_scores_every_kth_state_and_the_last(data):
     kept[-1] = True
     masked = gcf.Batch(batch.states, batch.dts, batch.mask & jnp.asarray(kept))
     full = jnp.asarray(T)
-    for decoders, horizon, w_z in ((None, None, 0.0), (jnp.asarray([1, 0]), full, 0.5)):
+    cases = ((None, None, 0.0), (None, None, 0.5), (jnp.asarray([1, 0]), None, 0.5), (jnp.asarray([1, 0]), full, 0.5))
+    for decoders, horizon, w_z in cases:
         a = gcf.gcf_loss(model, batch, decoders, horizon, w_z=w_z, stride=3)
         b = gcf.gcf_loss(model, masked, decoders, horizon, w_z=w_z)
         assert np.isclose(float(a), float(b), rtol=1e-5)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -21,6 +23,9 @@ from ._batch import Batch
 from ._checks import Integer, Real, check_choice, check_count, check_nonnegative, store_scalars
 from ._integrate import latent_rollout, latent_step, shooting_rollout
 from ._model import GCF
+
+# How far outside the data's bounding box the reach term draws its starts (normalised).
+REACH_MARGIN = 0.1
 
 # The ways `TrainConfig.decoders` trains an ensemble's members together.
 DECODERS = ("drawn", "all", "own")
@@ -66,6 +71,59 @@ def _error(xhat, zs, zbar, states, mask, w_x, w_z, parts) -> Float[Array, ""]:
     return jnp.sum(jnp.where(mask, err, 0.0)) / jnp.sum(mask)
 
 
+class _Query(NamedTuple):
+    """One term's share of a shared pass through the maps (`_ask`): the states whose
+    ensemble-mean encoding it needs, the latent states it has decoded (a function of those
+    encodings) and the term (a function of every member's decodings `(N, M, D)`)."""
+
+    starts: Float[Array, "S D"]
+    latent: Callable[[Array], Array]
+    score: Callable[[Array], Array]
+
+
+def _ask(model: GCF, queries: Sequence[_Query]) -> list[Float[Array, ""]]:
+    """The terms of `queries` from one encoding and one decoding per member.
+
+    Every term encodes some starts, runs the latent flow and decodes: all of them share one
+    flat batch per member (members outside: nested vmaps over states and members give XLA's
+    CPU backend a layout about twice as slow), so that the compiled loss holds the unrolled
+    maps twice instead of twice per term, and compiles and runs faster.
+    """
+    params, static = eqx.partition(model.maps, eqx.is_array)
+    maps = lambda p: eqx.combine(p, static)
+    members = lambda method, xs: jax.vmap(lambda p: jax.vmap(getattr(maps(p), method))(xs))(params)
+    cut = lambda parts: np.cumsum([len(a) for a in parts])[:-1]
+    starts = [q.starts for q in queries]
+    z = jnp.mean(members("forward_unchecked", jnp.concatenate(starts)), axis=0)
+    zs = [q.latent(part) for q, part in zip(queries, jnp.split(z, cut(starts)))]
+    x = members("inverse_unchecked", jnp.concatenate(zs))
+    return [q.score(part) for q, part in zip(queries, jnp.split(x, cut(zs), axis=1))]
+
+
+def _path_query(model: GCF, batch: Batch, w_x, parts, w_spread, stride) -> _Query:
+    # Eq. 10 with `decoders=None`, `w_z=0`, whole trajectories: the latent flow from the mean
+    # encoding of each first state, every member decoding it.
+    B, T, D = batch.states.shape
+    scored = _scored(T, stride)
+    states, mask = batch.states[:, scored], batch.mask[:, scored]
+    H, rate = model.latent, model.config.latent_rate
+
+    def latent(z0):
+        zs = jax.vmap(lambda z, dt: latent_rollout(H, z, dt, rate=rate))(z0, batch.dts)
+        return zs[:, scored].reshape(-1, D)
+
+    def score(x):
+        xhat = x.reshape(x.shape[0], B, len(scored), D)
+        error = lambda xh: _error(xh, None, None, states, mask, w_x, 0.0, parts)
+        loss = jnp.mean(jax.vmap(error)(xhat))
+        if w_spread:
+            spread = jnp.sum(jnp.var(xhat, axis=0), axis=-1)
+            loss = loss + w_spread * jnp.sum(jnp.where(mask, spread, 0.0)) / jnp.sum(mask)
+        return loss
+
+    return _Query(batch.states[:, 0], latent, score)
+
+
 def gcf_loss(
     model: GCF,
     batch: Batch,
@@ -95,6 +153,12 @@ def gcf_loss(
     (`TrainConfig.w_spread`). `stride` compares every `stride`-th state and the last of
     each padded trajectory (`TrainConfig.stride`); the latent flow still steps through all.
     """
+    if decoders is None and horizon is None and not w_z:
+        queries = [_path_query(model, batch, w_x, parts, w_spread, stride)]
+        if w_goal:
+            queries.append(_goal_query(model, batch))
+        terms = _ask(model, queries)
+        return terms[0] + (w_goal * terms[1] if w_goal else 0.0)
     params, static = eqx.partition(model.maps, eqx.is_array)
     H, rate = model.latent, model.config.latent_rate
     maps = lambda p: eqx.combine(p, static)
@@ -136,9 +200,37 @@ def gcf_loss(
     return loss
 
 
+def _start_states(batch: Batch, q: Float[Array, "S d"]) -> Float[Array, "S D"]:
+    # Start states built like data states: at rest, with the demonstrations' mean initial action.
+    s0 = jnp.broadcast_to(jnp.mean(batch.states[:, 0, -1]), (q.shape[0], 1))
+    return jnp.concatenate([q, jnp.zeros_like(q), s0], axis=-1)
+
+
+def _reach_query(model: GCF, batch: Batch, key, starts, steps, margin) -> _Query:
+    d, D = model.d, batch.states.shape[-1]
+    q_data = batch.states[..., :d].reshape(-1, d)
+    valid = batch.mask.reshape(-1)
+    lo = jnp.min(jnp.where(valid[:, None], q_data, jnp.inf), axis=0) - margin
+    hi = jnp.max(jnp.where(valid[:, None], q_data, -jnp.inf), axis=0) + margin
+    q0 = lo + jr.uniform(key, (starts, d), q_data.dtype) * (hi - lo)
+    duration = 1.5 * jnp.max(jnp.sum(batch.dts, axis=1))
+    dts = jnp.full((steps,), duration / steps, q_data.dtype)
+    H, rate = model.latent, model.config.latent_rate
+
+    def latent(z0):
+        return jax.vmap(lambda z: latent_rollout(H, z, dts, rate=rate))(z0).reshape(-1, D)
+
+    def score(x):
+        q = jnp.mean(x, axis=0)[:, :d]
+        dist2 = jnp.sum((q[:, None, :] - q_data[None, :, :]) ** 2, axis=-1)
+        return jnp.mean(jnp.min(jnp.where(valid[None, :], dist2, jnp.inf), axis=1))
+
+    return _Query(_start_states(batch, q0), latent, score)
+
+
 def reach_loss(
     model: GCF, batch: Batch, key: PRNGKeyArray, *, starts: Integer = 16, steps: Integer = 60,
-    margin: Real = 0.1,
+    margin: Real = REACH_MARGIN,
 ) -> Float[Array, ""]:
     """Mean squared distance to the nearest demonstration position along the model's
     predictions from random starts (`TrainConfig.w_reach`).
@@ -149,25 +241,15 @@ def reach_loss(
     `steps` steps. The term is small when rollouts from anywhere near the data join it soon
     and stay on it: a smooth stand-in for the convergence ratio.
     """
-    d = model.d
-    q_data = batch.states[..., :d].reshape(-1, d)
-    valid = batch.mask.reshape(-1)
-    lo = jnp.min(jnp.where(valid[:, None], q_data, jnp.inf), axis=0) - margin
-    hi = jnp.max(jnp.where(valid[:, None], q_data, -jnp.inf), axis=0) + margin
-    q0 = lo + jr.uniform(key, (starts, d), q_data.dtype) * (hi - lo)
-    s0 = jnp.broadcast_to(jnp.mean(batch.states[:, 0, -1]), (starts, 1))
-    x0 = jnp.concatenate([q0, jnp.zeros_like(q0), s0], axis=-1)
-    duration = 1.5 * jnp.max(jnp.sum(batch.dts, axis=1))
-    dts = jnp.full((steps,), duration / steps, q_data.dtype)
-    H, rate = model.latent, model.config.latent_rate
-    z0 = jax.vmap(model.encode_mean_normalised)(x0)
-    zs = jax.vmap(lambda z: latent_rollout(H, z, dts, rate=rate))(z0)
-    # Members outside, one flat batch of states inside: the layout `gcf_loss` decodes with.
-    params, static = eqx.partition(model.maps, eqx.is_array)
-    decoded = jax.vmap(lambda p: _decode(eqx.combine(p, static), zs))(params)
-    q = jnp.mean(decoded, axis=0)[..., :d].reshape(-1, d)
-    dist2 = jnp.sum((q[:, None, :] - q_data[None, :, :]) ** 2, axis=-1)
-    return jnp.mean(jnp.min(jnp.where(valid[None, :], dist2, jnp.inf), axis=1))
+    return _ask(model, [_reach_query(model, batch, key, starts, steps, margin)])[0]
+
+
+def _agreement_query(model: GCF, batch: Batch, key, starts) -> _Query:
+    states = batch.states.reshape(-1, batch.states.shape[-1])
+    p = batch.mask.reshape(-1) / jnp.sum(batch.mask)
+    q = states[jr.choice(key, states.shape[0], (starts,), p=p), : model.d]
+    # `GCF.sigma_x_normalised` at every start.
+    return _Query(_start_states(batch, q), lambda z: z, lambda x: jnp.mean(jnp.sum(jnp.var(x, axis=0), axis=-1)))
 
 
 def agreement_loss(model: GCF, batch: Batch, key: PRNGKeyArray, *, starts: Integer = 64) -> Float[Array, ""]:
@@ -178,30 +260,26 @@ def agreement_loss(model: GCF, batch: Batch, key: PRNGKeyArray, *, starts: Integ
     where a user starts the skill on the data and left free away from it, so that `σ_x` on
     the start manifold says how far a start is from the demonstrations.
     """
-    d = model.d
-    states = batch.states.reshape(-1, batch.states.shape[-1])
-    p = batch.mask.reshape(-1) / jnp.sum(batch.mask)
-    q = states[jr.choice(key, states.shape[0], (starts,), p=p), :d]
-    s0 = jnp.broadcast_to(jnp.mean(batch.states[:, 0, -1]), (starts, 1))
-    x0 = jnp.concatenate([q, jnp.zeros_like(q), s0], axis=-1)
-    # `GCF.sigma_x_normalised` of every start, with the members outside and the starts as
-    # one flat batch inside (the layout of `gcf_loss`: about twice as fast as a vmap of it).
-    params, static = eqx.partition(model.maps, eqx.is_array)
-    maps = lambda p: eqx.combine(p, static)
-    z = jnp.mean(jax.vmap(lambda p: jax.vmap(maps(p).forward_unchecked)(x0))(params), axis=0)
-    x = jax.vmap(lambda p: jax.vmap(maps(p).inverse_unchecked)(z))(params)
-    return jnp.mean(jnp.sum(jnp.var(x, axis=0), axis=-1))
+    return _ask(model, [_agreement_query(model, batch, key, starts)])[0]
+
+
+def _goal_query(model: GCF, batch: Batch) -> _Query:
+    # Padded steps repeat the final state, so the last column holds every final state.
+    d, D = model.d, batch.states.shape[-1]
+    goal = jnp.mean(batch.states[:, -1, :d], axis=0)
+    rest = jnp.zeros((1, D), batch.states.dtype)
+
+    def score(x):
+        x = x[:, 0]
+        return jnp.mean(jnp.sum((x[:, :d] - goal) ** 2 + x[:, d : 2 * d] ** 2, axis=-1))
+
+    return _Query(jnp.zeros((0, D), batch.states.dtype), lambda z: rest, score)
 
 
 def goal_loss(model: GCF, batch: Batch) -> Float[Array, ""]:
     """`|q(φ_n⁻¹(0)) - q_goal|² + |p(φ_n⁻¹(0))|²`, mean over members: the decoded latent
     attractor at the demonstrations' mean final position, at rest (`TrainConfig.w_goal`)."""
-    # Padded steps repeat the final state, so the last column holds every final state.
-    d = model.d
-    goal = jnp.mean(batch.states[:, -1, :d], axis=0)
-    rest = jnp.zeros(2 * d + 1, batch.states.dtype)
-    x = model.decode_normalised(rest)
-    return jnp.mean(jnp.sum((x[:, :d] - goal) ** 2 + x[:, d : 2 * d] ** 2, axis=-1))
+    return _ask(model, [_goal_query(model, batch)])[0]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -263,17 +341,27 @@ class GCFLoss(LossWeights):
             decoders = jr.randint(k_decoders, (N,), 0, N)
         else:
             decoders = jnp.arange(N) if self.decoders == "own" else None
-        loss = gcf_loss(
-            model, batch, decoders, horizon, w_x=self.w_x, w_z=self.w_z,
-            parts=(self.w_q, self.w_p, self.w_s), w_goal=self.w_goal, w_spread=self.w_spread,
-            stride=self.stride,
-        )  # fmt: skip
+        parts = (self.w_q, self.w_p, self.w_s)
+        # The terms that share one pass through the maps (`_ask`), with their weights.
+        shared = []
+        if decoders is None and horizon is None and not self.w_z:
+            shared.append((1.0, _path_query(model, batch, self.w_x, parts, self.w_spread, self.stride)))
+            if self.w_goal:
+                shared.append((self.w_goal, _goal_query(model, batch)))
+            loss = 0.0
+        else:
+            loss = gcf_loss(
+                model, batch, decoders, horizon, w_x=self.w_x, w_z=self.w_z, parts=parts,
+                w_goal=self.w_goal, w_spread=self.w_spread, stride=self.stride,
+            )  # fmt: skip
         if self.w_reach:
-            loss = loss + self.w_reach * reach_loss(
-                model, batch, k_reach, starts=self.reach_starts, steps=self.reach_steps
-            )
+            query = _reach_query(model, batch, k_reach, self.reach_starts, self.reach_steps, REACH_MARGIN)
+            shared.append((self.w_reach, query))
         if self.w_agree:
-            loss = loss + self.w_agree * agreement_loss(model, batch, k_agree, starts=self.agree_starts)
+            shared.append((self.w_agree, _agreement_query(model, batch, k_agree, self.agree_starts)))
+        if shared:
+            terms = _ask(model, [query for _, query in shared])
+            loss = loss + sum(weight * term for (weight, _), term in zip(shared, terms))
         return loss
 
 

@@ -13,6 +13,7 @@ import json
 import math
 import pathlib
 import sys
+import time
 
 import numpy as np
 
@@ -189,14 +190,19 @@ def cmd_demo(args):
     from .plot import plot_model
     from .recipes import DEMO_DATASET, configuration, train_run
 
+    start = time.perf_counter()
     config = configuration("demo", epochs=args.epochs, seed=args.seed)
     print(f"Training a GCF ensemble on {DEMO_DATASET} ({config.epochs} epochs)...")
     model, dataset, history, seconds = train_run(
         DEMO_DATASET, args.out, config=config, seed=args.seed, overwrite=args.overwrite
     )
     _print_trained(history, seconds, args.out)
-    result = evaluate(model, dataset)
+    # The controlled grid is three quarters of the scoring (a receding-horizon solve per
+    # step of every rollout): `--control` or `gcf evaluate` run it.
+    result = evaluate(model, dataset, control=args.control)
     _print_evaluation(result)
+    if not args.control:
+        print(f"  with the uncertainty-aware control: gcf evaluate {args.out} (about three minutes more)")
     unc = uncertainty_contrast(model, dataset)
     result["uncertainty"] = unc
     print(
@@ -220,7 +226,7 @@ def cmd_demo(args):
     ax = plot_model(model, dataset)
     ax.figure.savefig(out / "demo.png", dpi=150, bbox_inches="tight")
     plt.close(ax.figure)
-    print(f"wrote {out / 'demo.png'} and the model to {out}/")
+    print(f"wrote {out / 'demo.png'} and the model to {out}/ ({time.perf_counter() - start:.0f} s in all)")
 
 
 # Flags that set GCF's model or loss: refused for the baselines, which have neither.
@@ -487,13 +493,18 @@ def _parser() -> _Parser:
     p = sub.add_parser(
         "demo", help="train a small ensemble on LASA Leaf_2, report DTWD, draw it",
         description="Train the default configuration on LASA Leaf_2 into --out, then print "
-        "its DTWD, convergence ratios and uncertainty and draw demo.png.",
-        **_examples("gcf demo", "gcf demo --out leaf2 --epochs 200 --seed 1"),
+        "its DTWD, convergence ratio and uncertainty and draw demo.png.",
+        **_examples("gcf demo", "gcf demo --out leaf2 --epochs 200 --seed 1", "gcf demo --control"),
     )  # fmt: skip
     p.add_argument("--out", default="gcf_demo", help="output directory (default: gcf_demo)")
     p.add_argument("--epochs", type=_count, default=None, help=f"epochs (default {DEMO_EPOCHS})")
     p.add_argument("--seed", type=_seed, default=0, help="random seed of the weights and the training (default 0)")
     p.add_argument("--overwrite", action="store_true", help="replace a run of another configuration in --out")
+    p.add_argument(
+        "--control", action="store_true",
+        help="also score the grid with the uncertainty-aware control (about three minutes more; "
+        "gcf evaluate OUT does it later)",
+    )
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser(

@@ -147,3 +147,23 @@ def test_agreement_term_is_the_mean_sigma_x_at_data_starts(data):
     s0 = float(np.mean([x[0, -1] for x in data.states]))
     x0 = jnp.concatenate([q, jnp.zeros_like(q), jnp.full((5, 1), s0)], axis=-1)
     assert np.isclose(value, float(jnp.mean(jax.vmap(model.sigma_x_normalised)(x0))), rtol=1e-4)
+
+
+def test_the_training_loss_is_the_sum_of_its_terms(data):
+    """`GCFLoss` evaluates its terms in one shared pass through the maps: the same value as
+    the public terms one by one, on the prediction path and with Algorithm 2's decoders."""
+    model = gcf.GCF(2, key=jr.key(15), **TOY)
+    batch = gcf.make_batch(data.states, data.times)
+    key = jr.key(6)
+    k_decoders, k_reach = jr.split(key)
+    k_agree = jr.fold_in(key, 1)
+    weights = dict(w_goal=0.3, w_reach=0.5, reach_starts=3, reach_steps=4, w_agree=0.7, agree_starts=5, stride=2)
+    for decoders, w_z in (("all", 0.0), ("drawn", 0.01)):
+        loss = gcf.GCFLoss(decoders=decoders, w_z=w_z, w_p=0.1, **weights)
+        drawn = jr.randint(k_decoders, (2,), 0, 2) if decoders == "drawn" else None
+        expected = (
+            gcf.gcf_loss(model, batch, drawn, None, w_z=w_z, parts=(1.0, 0.1, 1.0), w_goal=0.3, stride=2)
+            + 0.5 * gcf.reach_loss(model, batch, k_reach, starts=3, steps=4)
+            + 0.7 * gcf.agreement_loss(model, batch, k_agree, starts=5)
+        )
+        assert np.isclose(float(loss(model, batch, key, None)), float(expected), rtol=1e-5)

@@ -57,6 +57,13 @@ def _scored(length: int, stride: int) -> np.ndarray:
     return np.unique(np.append(np.arange(0, length, stride), length - 1))
 
 
+def _spread(xhat: Float[Array, "N B T D"], mask) -> Float[Array, ""]:
+    """The members' variance about their mean decoding, every component alike, mean over
+    the unmasked states (`TrainConfig.w_spread`)."""
+    spread = jnp.sum(jnp.var(xhat, axis=0), axis=-1)
+    return jnp.sum(jnp.where(mask, spread, 0.0)) / jnp.sum(mask)
+
+
 def _error(xhat, zs, zbar, states, mask, w_x, w_z, parts) -> Float[Array, ""]:
     """Eq. 10 for one decoded trajectory set, mean over the unmasked `states`.
     `parts = (w_q, w_p, w_s)` weighs the components of the ambient error."""
@@ -109,19 +116,30 @@ def _path_query(model: GCF, batch: Batch, w_x, parts, w_spread, stride) -> _Quer
     H, rate = model.latent, model.config.latent_rate
 
     def latent(z0):
-        zs = jax.vmap(lambda z, dt: latent_rollout(H, z, dt, rate=rate))(z0, batch.dts)
-        return zs[:, scored].reshape(-1, D)
+        return _latent(H, rate, z0[:, None], batch, None)[:, scored].reshape(-1, D)
 
     def score(x):
         xhat = x.reshape(x.shape[0], B, len(scored), D)
         error = lambda xh: _error(xh, None, None, states, mask, w_x, 0.0, parts)
         loss = jnp.mean(jax.vmap(error)(xhat))
-        if w_spread:
-            spread = jnp.sum(jnp.var(xhat, axis=0), axis=-1)
-            loss = loss + w_spread * jnp.sum(jnp.where(mask, spread, 0.0)) / jnp.sum(mask)
-        return loss
+        return loss + w_spread * _spread(xhat, mask) if w_spread else loss
 
     return _Query(batch.states[:, 0], latent, score)
+
+
+def _shared_eq10(model: GCF, batch: Batch, decoders, horizon, w_x, w_z, parts, w_goal, w_spread, stride):
+    """Eq. 10 (and the goal term) as weighted queries of the shared pass, where it can be one:
+    the prediction path (`decoders=None`) on whole trajectories without the latent term,
+    which encodes only the first states. `None` otherwise."""
+    if decoders is not None or horizon is not None or w_z:
+        return None
+    shared = [(1.0, _path_query(model, batch, w_x, parts, w_spread, stride))]
+    return shared + [(w_goal, _goal_query(model, batch))] if w_goal else shared
+
+
+def _weighted(model: GCF, shared) -> Float[Array, ""]:
+    terms = _ask(model, [query for _, query in shared])
+    return sum(weight * term for (weight, _), term in zip(shared, terms))
 
 
 def gcf_loss(
@@ -153,12 +171,9 @@ def gcf_loss(
     (`TrainConfig.w_spread`). `stride` compares every `stride`-th state and the last of
     each padded trajectory (`TrainConfig.stride`); the latent flow still steps through all.
     """
-    if decoders is None and horizon is None and not w_z:
-        queries = [_path_query(model, batch, w_x, parts, w_spread, stride)]
-        if w_goal:
-            queries.append(_goal_query(model, batch))
-        terms = _ask(model, queries)
-        return terms[0] + (w_goal * terms[1] if w_goal else 0.0)
+    shared = _shared_eq10(model, batch, decoders, horizon, w_x, w_z, parts, w_goal, w_spread, stride)
+    if shared is not None:
+        return _weighted(model, shared)
     params, static = eqx.partition(model.maps, eqx.is_array)
     H, rate = model.latent, model.config.latent_rate
     maps = lambda p: eqx.combine(p, static)
@@ -182,9 +197,7 @@ def gcf_loss(
             losses = jax.vmap(lambda p, zb: error(_decode(maps(p), zs), zs, zb))(params, zbar)
         else:
             xhat = jax.vmap(lambda p: _decode(maps(p), zs))(params)
-            losses = jax.vmap(lambda xh, zb: error(xh, zs, zb))(xhat, zbar)
-            spread = jnp.sum(jnp.var(xhat, axis=0), axis=-1)
-            losses = losses + w_spread * jnp.sum(jnp.where(mask, spread, 0.0)) / jnp.sum(mask)
+            losses = jax.vmap(lambda xh, zb: error(xh, zs, zb))(xhat, zbar) + w_spread * _spread(xhat, mask)
     else:
 
         def member_loss(enc_p, dec_p):
@@ -343,26 +356,19 @@ class GCFLoss(LossWeights):
             decoders = jnp.arange(N) if self.decoders == "own" else None
         parts = (self.w_q, self.w_p, self.w_s)
         # The terms that share one pass through the maps (`_ask`), with their weights.
-        shared = []
-        if decoders is None and horizon is None and not self.w_z:
-            shared.append((1.0, _path_query(model, batch, self.w_x, parts, self.w_spread, self.stride)))
-            if self.w_goal:
-                shared.append((self.w_goal, _goal_query(model, batch)))
-            loss = 0.0
+        args = (self.w_x, self.w_z, parts, self.w_goal, self.w_spread, self.stride)
+        shared = _shared_eq10(model, batch, decoders, horizon, *args)
+        if shared is None:
+            shared, loss = [], gcf_loss(model, batch, decoders, horizon, w_x=self.w_x, w_z=self.w_z,
+                parts=parts, w_goal=self.w_goal, w_spread=self.w_spread, stride=self.stride)  # fmt: skip
         else:
-            loss = gcf_loss(
-                model, batch, decoders, horizon, w_x=self.w_x, w_z=self.w_z, parts=parts,
-                w_goal=self.w_goal, w_spread=self.w_spread, stride=self.stride,
-            )  # fmt: skip
+            loss = 0.0
         if self.w_reach:
             query = _reach_query(model, batch, k_reach, self.reach_starts, self.reach_steps, REACH_MARGIN)
             shared.append((self.w_reach, query))
         if self.w_agree:
             shared.append((self.w_agree, _agreement_query(model, batch, k_agree, self.agree_starts)))
-        if shared:
-            terms = _ask(model, [query for _, query in shared])
-            loss = loss + sum(weight * term for (weight, _), term in zip(shared, terms))
-        return loss
+        return loss + _weighted(model, shared) if shared else loss
 
 
 @functools.singledispatch

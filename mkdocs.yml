@@ -78,6 +78,7 @@ nav:
       - Compare with the baselines: howto/baselines.md
       - Run the paper's experiments: howto/experiments.md
       - Several devices: howto/devices.md
+      - Deploy a skill: howto/deploy.md
   - Gallery: gallery.md
   - Results: results.md
   - API reference:

@@ -4,10 +4,20 @@ A robot's controller calls the field at its current state in its own loop; it ne
 not this library, to load and call it:
 
 ```python
+import os
+os.sched_setaffinity(0, {2})  # optional, before jax starts: the loop's core (Linux)
+import jax
 from jax import export
-field = export.deserialize(open("skill.jaxexport", "rb").read())
-xdot = field.call(x)          # x: (2d+1,) float32, the user's units
+field = jax.jit(export.deserialize(open("skill.jaxexport", "rb").read()).call)
+xdot = field(x)               # x: (2d+1,) float32, the user's units
 ```
+
+Two things make a call fast (`benchmarks/export_speed.py` measures both). `jax.jit` around
+`call`: `Exported.call` alone dispatches anew at every call, which costs about as much as
+the field. And one core: the program is a chain of several hundred small kernels, and with
+more than one core XLA's CPU runtime hands them between its threads, which costs more than
+the kernels; a process pinned to one core before `jax` starts runs them on the calling
+thread, as a real-time loop pinned to its core does anyway.
 """
 
 from __future__ import annotations
@@ -38,7 +48,8 @@ def export_field(model, path, *, control=None, obstacle=None, dtype=jnp.float32)
       control, the plan's solve compiled into the program (see `GCF.vector_field`).
     - `dtype`: the state's dtype in the exported program (default float32).
 
-    **Returns:** `path`. Load it with `jax.export.deserialize(bytes).call(x)`.
+    **Returns:** `path`. Load it with `jax.jit(jax.export.deserialize(bytes).call)` (see
+    this module's notes for a fast loop).
 
     ```python
     gcf.export_field(model, "skill.jaxexport")

@@ -317,7 +317,9 @@ def cmd_export(args):
     kind = "with the uncertainty-aware control (gcf evaluate's controller)" if control else "learned"
     print(
         f"wrote {path}: the {kind} field dx/dt at a state (q, p, s) of {2 * model.d + 1} floats, "
-        "user units; load it with jax.export.deserialize(open(FILE, 'rb').read()).call(x)"
+        "user units; load it with field = jax.jit(jax.export.deserialize(open(FILE, 'rb').read()).call), "
+        "then call field(x); for a control loop, pin the process to one core before jax starts "
+        "(os.sched_setaffinity): the program's many small kernels then run on the calling thread"
     )
 
 

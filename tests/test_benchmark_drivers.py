@@ -1,5 +1,5 @@
 """The experiment drivers of `benchmarks/` (`ablations.py`, `handwriting.py`, `quantum.py`,
-`gpu.sh`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
+`gpu.sh`, `export_speed.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
 ordering sentences say whether the paper's ordering holds."""
 
 import dataclasses
@@ -140,3 +140,17 @@ def test_latent_dtwd_scores_a_model(ablations):
     dataset = gcf.data.damped_oscillator(num_trajectories=2, duration=1.0, dt=0.1)
     model = gcf.GCF(1, key=jr.key(0), ensemble=2, num_flows=2, features=8)
     assert ablations.latent_dtwd(model, dataset) > 0
+
+
+def test_export_speed_times_the_field_in_a_process_without_the_library(bench, tmp_path):
+    import export_speed
+    import jax.random as jr
+    import numpy as np
+
+    import gcf_jax as gcf
+
+    model = gcf.GCF(2, ensemble=2, num_flows=2, features=8, key=jr.key(0))
+    path = gcf.export_field(model, tmp_path / "skill.jaxexport")
+    # The loader asserts that gcf_jax stayed out of its process; pinned where Linux allows.
+    times = export_speed.call_times(path, np.zeros(5, np.float32), 3, pin=export_speed.can_pin())
+    assert times.shape == (3,) and np.all(times > 0)

@@ -15,6 +15,7 @@ from . import hamiltonians
 from ._coupling import CouplingMap, check_coupling_config
 from ._flow import AbstractComposition, Contactomorphism, FlowConfig
 from ._contact import contact_vector_field
+from ._state import contact_form
 from ._integrate import latent_rollout
 from ._checks import (
     Integer, Real, check_choice, check_count, check_finite, check_positive, check_state,
@@ -249,6 +250,51 @@ class GCF(AbstractModel):
         `predict_normalised(x, ts)` at `ts[0]`."""
         zbar = self.encode_mean_normalised(x)
         return self.pushforward_normalised(zbar, self.latent_velocity(zbar))
+
+    def hamiltonian_normalised(self, x: Float[Array, " D"]) -> Float[Array, " N"]:
+        """`hamiltonian` in normalised units and time, unchecked."""
+        if self.config.maps != "contact":
+            raise ValueError(
+                f"`hamiltonian` needs contact maps; this model's maps are {self.config.maps!r} "
+                "(their pulled-back field is not a contact Hamiltonian field)."
+            )
+        e_s = jnp.zeros_like(x).at[-1].set(1.0)
+
+        def one(flows, x):
+            z, dz = jax.jvp(flows.forward_unchecked, (x,), (e_s,))
+            # phi* eta = a eta and eta(∂_s) = 1: the factor is eta(phi(x)) · ∂phi/∂s.
+            conformal = contact_form(z) @ dz
+            return self.config.latent_rate * self.latent(z) / conformal
+
+        return eqx.filter_vmap(one, in_axes=(eqx.if_array(0), None))(self.maps, x)
+
+    def hamiltonian(self, x: ArrayLike) -> Float[Array, " N"]:
+        """Every member's ambient contact Hamiltonian at a state in the user's units: what the
+        trained model says the demonstrated system's `H(q, p, s)` is.
+
+        A contactomorphism `phi` with `phi*η = a η` (`a`: its conformal factor) pulls the
+        latent contact field of `H` back to the contact field of `(H ∘ phi) / a`. Member `n`'s
+        ambient Hamiltonian is therefore `H_n(x) = r H(phi_n(x)) / a_n(x)`, `r` the latent
+        clock (`latent_rate`), and its field is `X_{H_n}`; equivalently
+        `H_n = p·q̇ - ṡ` along that field (`-η(X)`, for any contact field). In the user's
+        units (`H` scales as `p²`). The members' mean is the ensemble's estimate, their
+        spread its uncertainty. Only for contact maps (`maps="contact"`).
+
+        **Arguments:**
+
+        - `x`: a canonical state `(q, p, s)` `(2d+1,)`, in the user's units.
+
+        **Returns:** `(N,)`, one value per member.
+
+        ```python
+        H = model.hamiltonian(x).mean()   # e.g. ½p² + ½q² + γ s for the damped oscillator
+        ```
+        """
+        x = self._check(x, "x")
+        norm = self.normaliser
+        # eta_user = (k / a²) eta and d/dt_user = k d/dt: H_user = (k / a)² H (see Normaliser).
+        scale = (norm.normalise_time(1.0) / norm.pos_scale) ** 2
+        return scale * _compiled(self, "hamiltonian_normalised", norm.normalise_state(x))
 
     def sigma_x_normalised(self, x: Float[Array, " D"]) -> Float[Array, ""]:
         """`Var_n[phi_n^{-1}(mean_m phi_m(x))]`, summed over components (normalised `x`)."""

@@ -1,5 +1,6 @@
 """The GCF model: prediction structure, units, bad input."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.random as jr
@@ -87,3 +88,31 @@ def test_config_object_or_keywords():
         gcf.GCF(3, config=config, key=jr.key(0))
     with pytest.raises(ValueError, match="not both"):
         gcf.ContactFlow(2, config=gcf.FlowConfig(), features=3, key=jr.key(0))
+
+
+def test_ambient_hamiltonian_generates_each_members_field(x64, getkey):
+    # H_n = r H(phi_n(x)) / a_n(x) is member n's contact Hamiltonian: -eta(X_n) for the
+    # latent field pulled back through phi_n (autodiff), to rounding in float64.
+    model = gcf.GCF(1, ensemble=2, num_flows=3, features=16, init_scale=0.3, latent_rate=1.7, key=getkey())
+    x = jnp.array([0.3, -0.2, 0.6])
+    field = gcf.contact_vector_field(model.latent)
+    got = model.hamiltonian_normalised(x)
+    for n in range(2):
+        member = model.member(n)
+        z = member.forward_unchecked(x)
+        xdot = jax.jvp(member.inverse_unchecked, (z,), (1.7 * field(0.0, z, None),))[1]
+        np.testing.assert_allclose(got[n], -gcf.contact_form(x) @ xdot, rtol=1e-10)
+    assert not np.allclose(got[0], got[1])  # the members differ, so the check can fail
+
+
+def test_ambient_hamiltonian_in_user_units_is_p_qdot_minus_sdot():
+    # One member, on a normaliser that scales positions and time: H = p·q̇ - ṡ of the field
+    # that `vector_field` returns in the same units.
+    model = gcf.GCF(2, ensemble=1, num_flows=2, features=8, init_scale=0.3, key=jr.key(1))
+    model = eqx.tree_at(lambda m: m.normaliser, model, Normaliser(pos_scale=0.05, time_scale=0.3))
+    x = jnp.array([4.0, -3.0, 1.5, 0.5, 2.0])
+    xdot = model.vector_field(x)
+    expected = jnp.dot(x[2:4], xdot[:2]) - xdot[-1]
+    np.testing.assert_allclose(model.hamiltonian(x), [expected], rtol=1e-4)
+    with pytest.raises(ValueError, match="contact maps"):
+        gcf.GCF(2, ensemble=1, num_flows=2, features=8, maps="diffeo", key=jr.key(0)).hamiltonian(x)

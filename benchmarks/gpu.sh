@@ -40,6 +40,7 @@ drivers=(
   "ablations.py latent_weight"
   "ablations.py hamiltonian_terms"
   "ablations.py networks"
+  "interpretability.py"
 )
 
 if [ "$dry" = 1 ]; then

@@ -1,5 +1,5 @@
 """The experiment drivers of `benchmarks/` (`ablations.py`, `handwriting.py`, `quantum.py`,
-`gpu.sh`, `export_speed.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
+`gpu.sh`, `export_speed.py`, `interpretability.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
 ordering sentences say whether the paper's ordering holds."""
 
 import dataclasses
@@ -8,6 +8,7 @@ import pathlib
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 BENCH = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
@@ -120,7 +121,7 @@ def test_gpu_script_runs_every_experiment_driver():
     commands = full.stdout.splitlines()
     scripts = {line.split()[1] for line in commands}
     assert all((BENCH.parent / s).is_file() for s in scripts), scripts
-    drivers = {"spring_mesh", "quantum", "handwriting", "fit_and_reach", "baselines", "ablations"}
+    drivers = {"spring_mesh", "quantum", "handwriting", "fit_and_reach", "baselines", "ablations", "interpretability"}
     assert {pathlib.Path(s).stem for s in scripts} == drivers
     assert all(line.endswith("--out benchmarks/results") for line in commands)
     # A quick run writes elsewhere: it never overwrites the full results.
@@ -154,3 +155,20 @@ def test_export_speed_times_the_field_in_a_process_without_the_library(bench, tm
     # The loader asserts that gcf_jax stayed out of its process; pinned where Linux allows.
     times = export_speed.call_times(path, np.zeros(5, np.float32), 3, pin=export_speed.can_pin())
     assert times.shape == (3,) and np.all(times > 0)
+
+
+def test_quick_interpretability_run_recovers_a_hamiltonian(bench, tmp_path):
+    import interpretability
+
+    rows = interpretability.main(["--quick", "--out", str(tmp_path)])
+    record = json.loads((tmp_path / "interpretability.json").read_text())
+    assert record["settings"]["quick"] and set(record["results"]) == set(interpretability.TRAININGS)
+    row = rows["gcf train defaults"]
+    assert np.isfinite(row["reproductions"]["recovered"]["relative_rms_error"])
+    assert row["demonstrations"]["states"] > 0
+    assert "| recovered, members' mean" in (tmp_path / "interpretability.md").read_text()
+    # The fit reads the terms back exactly from a Hamiltonian made of them.
+    states = np.random.default_rng(0).normal(size=(50, 3))
+    q, p, s = states.T
+    fit = interpretability.fit_terms(2.0 * (0.5 * p**2 + 0.5 * q**2) + 0.3 * s - 0.1, states)
+    np.testing.assert_allclose(list(fit.values()), [2.0, 0.3, -0.1], atol=1e-10)

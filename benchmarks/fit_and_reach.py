@@ -99,6 +99,8 @@ def markdown(results, config) -> str:
         rho = e.get("sigma_x_spearman")
         u = e.get("rollout_uncertainty")
         u_text = f"{u['off_data_median']:.3g} / {u['on_data_median']:.3g} ({u['sigma_floor']:.3g})" if u else "—"
+        if u and "distance_spearman" in u:  # rows measured before it was recorded have none
+            u_text += f", ρ {u['distance_spearman']:.2f}"
         lines.append(
             f"| {spec} | {e['dtwd_mean']:.1f} ± {e['dtwd_std']:.1f} {e['units']} | "
             f"{e['convergence_ratio']:.3f} | {e['convergence_ratio_control']:.3f} | "

@@ -363,13 +363,16 @@ def rollout_uncertainty(model: GCF, dataset, *, grid: int = 10, margin: float = 
 
     **Returns:** a JSON-ready dict: `on_data_median`, `off_data_median`, `sigma_floor` (the
     controller's), `off_data_above_floor` (fraction of the off-data steps above it),
-    `off_data_fraction` (of all steps).
+    `off_data_fraction` (of all steps), and `distance_spearman`: the rank correlation of `σ_z`
+    with the step's distance to the nearest demonstration position, over all steps (near 1
+    when lowering `σ_z` leads towards the data; NaN when either is constant).
 
     ```python
     gcf.evaluate.rollout_uncertainty(model, dataset)["off_data_median"]
     ```
     """
     from scipy.spatial import cKDTree
+    from scipy.stats import spearmanr
 
     check_type("model", model, GCF, "gcf.GCF")
     check_count(grid=grid)
@@ -384,10 +387,13 @@ def rollout_uncertainty(model: GCF, dataset, *, grid: int = 10, margin: float = 
     distance, _ = cKDTree(np.concatenate(dataset.positions)).query(q[ok])
     on, off = sigma[ok][distance <= eps], sigma[ok][distance > eps]
     median = lambda a: float(np.median(a)) if len(a) else float("nan")
+    varies = len(distance) > 1 and np.ptp(distance) > 0 and np.ptp(sigma[ok]) > 0
+    rho = float(spearmanr(sigma[ok], distance).statistic) if varies else float("nan")
     return {
         "on_data_median": median(on),
         "off_data_median": median(off),
         "sigma_floor": config.sigma_floor,
         "off_data_above_floor": float(np.mean(off > config.sigma_floor)) if len(off) else float("nan"),
         "off_data_fraction": float(len(off) / max(int(ok.sum()), 1)),
+        "distance_spearman": rho,
     }

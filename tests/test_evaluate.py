@@ -69,6 +69,7 @@ def test_rollout_uncertainty_splits_the_grid_rollouts_at_the_data():
     assert 1.0 - unc["off_data_fraction"] == pytest.approx(gen["mean"], abs=1e-9)
     assert unc["sigma_floor"] == config.sigma_floor
     assert 0.0 <= unc["off_data_above_floor"] <= 1.0
+    assert -1.0 <= unc["distance_spearman"] <= 1.0
     with pytest.raises(ValueError, match="eps"):
         gcf.evaluate.rollout_uncertainty(model, dataset, grid=3, eps=0.0)
 

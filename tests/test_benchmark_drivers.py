@@ -1,5 +1,5 @@
 """The experiment drivers of `benchmarks/` (`ablations.py`, `handwriting.py`, `quantum.py`,
-`gpu.sh`, `export_speed.py`, `interpretability.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
+`gpu.sh`, `export_speed.py`, `interpretability.py`, `ef_official.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
 ordering sentences say whether the paper's ordering holds."""
 
 import dataclasses
@@ -172,3 +172,20 @@ def test_quick_interpretability_run_recovers_a_hamiltonian(bench, tmp_path):
     q, p, s = states.T
     fit = interpretability.fit_terms(2.0 * (0.5 * p**2 + 0.5 * q**2) + 0.3 * s - 0.1, states)
     np.testing.assert_allclose(list(fit.values()), [2.0, 0.3, -0.1], atol=1e-10)
+
+
+def test_ef_official_feeds_the_official_loaders_targets(bench, tmp_path):
+    import ef_official
+
+    import gcf_jax as gcf
+
+    dataset = gcf.data.damped_oscillator(num_trajectories=2, duration=1.0, dt=0.1)
+    x, xd = ef_official.official_inputs(dataset)
+    q, t = np.asarray(dataset.positions[0]), np.asarray(dataset.times[0])
+    n = len(q)
+    np.testing.assert_allclose(x[:n], q, rtol=1e-6)
+    np.testing.assert_allclose(xd[: n - 1], np.diff(q, axis=0) / np.diff(t)[:, None], rtol=1e-5)
+    assert np.all(xd[n - 1] == 0) and np.all(xd[-1] == 0)  # each demonstration's last sample
+    with pytest.raises(SystemExit) as exit:  # not a clone of the official repository
+        ef_official.main(["--official", str(tmp_path)])
+    assert exit.value.code == 2

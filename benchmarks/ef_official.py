@@ -25,6 +25,8 @@ import subprocess
 import sys
 import tempfile
 
+from _results import write_results
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 # Runs under the PyTorch interpreter: numpy, torch and the official package only.
@@ -154,8 +156,6 @@ def main(argv=None):
     import gcf_jax as gcf
     from gcf_jax.recipes import load_dataset, training
 
-    from _results import write_results
-
     dataset = load_dataset(args.dataset)
     if dataset.dim != 2:
         raise ValueError(f"--dataset {args.dataset!r} has d = {dataset.dim}; the official script is set up for d = 2.")
@@ -182,5 +182,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
     main()

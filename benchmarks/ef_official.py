@@ -25,6 +25,16 @@ import subprocess
 import sys
 import tempfile
 
+import equinox as eqx
+import jax.numpy as jnp
+import jax.random as jr
+import numpy as np
+
+import gcf_jax as gcf
+from gcf_jax.baselines import EF
+from gcf_jax.nn import Frozen
+from gcf_jax.recipes import load_dataset, training
+
 from _results import write_results
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -57,8 +67,6 @@ assert "jax" not in sys.modules
 
 def official_inputs(dataset):
     """Positions and the official loader's targets: forward differences, 0 at the end."""
-    import numpy as np
-
     xs, xds = [], []
     for q, t in zip(dataset.positions, dataset.times):
         q, t = np.asarray(q, np.float32), np.asarray(t, np.float32)
@@ -69,14 +77,6 @@ def official_inputs(dataset):
 
 def from_official(weights, dataset):
     """`gcf.baselines.EF` holding the official model's weights (`state_dict` arrays)."""
-    import equinox as eqx
-    import jax.numpy as jnp
-    import jax.random as jr
-    import numpy as np
-
-    from gcf_jax.baselines import EF
-    from gcf_jax.nn import Frozen
-
     model = EF(dataset.dim, key=jr.key(0))
     blocks = range(model.flow.layers.weight.shape[0])
     nets = ("scale_net", "translate_net")
@@ -99,15 +99,11 @@ def from_official(weights, dataset):
 
 
 def score(model, dataset) -> dict:
-    import gcf_jax as gcf
-
     r = gcf.evaluate.evaluate(model, dataset, control=False)
     return {"dtwd_mean": r["dtwd_mean"], "dtwd_std": r["dtwd_std"], "convergence_ratio": r["convergence_ratio"], "units": r["units"]}
 
 
 def markdown(rows, settings) -> str:
-    import numpy as np
-
     lines = [
         "# EF: our port against the official code",
         "",
@@ -149,12 +145,6 @@ def main(argv=None):
         parser.error(f"--official {args.official!r} holds no euclideanizing_flows/flows.py: expected a clone of the official repository.")
     if args.epochs < 1:
         parser.error(f"--epochs must be >= 1, got {args.epochs}")
-
-    import jax.random as jr
-    import numpy as np
-
-    import gcf_jax as gcf
-    from gcf_jax.recipes import load_dataset, training
 
     dataset = load_dataset(args.dataset)
     if dataset.dim != 2:

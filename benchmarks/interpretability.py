@@ -59,7 +59,7 @@ def recovered(model, dataset, states) -> dict:
     true = 0.5 * p**2 + 0.5 * q**2 + damping * s
     members = np.asarray(jax.vmap(model.hamiltonian)(jnp.asarray(states, jnp.float32)))
     # Without the conformal factor: the latent Hamiltonian at the encoding, in the data's units.
-    scale = float((norm.normalise_time(1.0) / norm.pos_scale) ** 2)
+    scale = float(1.0 / norm.velocity_scale**2)  # as GCF.hamiltonian scales it
     z = jax.vmap(model.encode_normalised)(jax.vmap(norm.normalise_state)(jnp.asarray(states, jnp.float32)))
     latent = scale * model.config.latent_rate * np.asarray(jax.vmap(jax.vmap(model.latent))(z))
     rms = lambda a: float(np.sqrt(np.mean(a**2)))

@@ -13,6 +13,7 @@ from . import (
     recipes as recipes,
 )
 from ._contact import (
+    conformal_factor as conformal_factor,
     contact_conditions as contact_conditions,
     contact_residual as contact_residual,
     contact_vector_field as contact_vector_field,

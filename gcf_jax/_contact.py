@@ -44,6 +44,22 @@ def _pullback(phi: Callable, x: Array) -> tuple[Array, Array]:
     return contact_form(z) @ jac, contact_form(x)
 
 
+def conformal_factor(phi: Callable[[Array], Array], x: ArrayLike) -> Float[Array, ""]:
+    """The conformal factor `a(x)` of a contact map, `phi*η = a η`, from one JVP.
+
+    Since `η(∂_s) = 1`, `a = (phi*η)(∂_s) = η(phi(x)) · ∂phi/∂s`: the `s`-component of the
+    pulled-back form of `contact_conditions`, without its full Jacobian. Meaningful only for
+    a contact map (`contact_residual` ≈ 0).
+
+    ```python
+    a = gcf.conformal_factor(phi.forward_unchecked, x)
+    ```
+    """
+    x = jnp.asarray(x)
+    z, dz = jax.jvp(phi, (x,), (jnp.zeros_like(x).at[-1].set(1.0),))
+    return contact_form(z) @ dz
+
+
 def contact_residual(phi: Callable[[Array], Array], x: ArrayLike) -> Float[Array, ""]:
     """How far `phi` is from a contact map at `x`.
 

@@ -12,12 +12,8 @@ field = jax.jit(export.deserialize(open("skill.jaxexport", "rb").read()).call)
 xdot = field(x)               # x: (2d+1,) float32, the user's units
 ```
 
-Two things make a call fast (`benchmarks/export_speed.py` measures both). `jax.jit` around
-`call`: `Exported.call` alone dispatches anew at every call, which costs about as much as
-the field. And one core: the program is a chain of several hundred small kernels, and with
-more than one core XLA's CPU runtime hands them between its threads, which costs more than
-the kernels; a process pinned to one core before `jax` starts runs them on the calling
-thread, as a real-time loop pinned to its core does anyway.
+`jax.jit` around `call` and a process pinned to one core make a call fast: the how-to page
+"Deploy a skill" (docs/howto/deploy.md) says why, `benchmarks/export_speed.py` measures it.
 """
 
 from __future__ import annotations

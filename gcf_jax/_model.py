@@ -14,8 +14,7 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 from . import hamiltonians
 from ._coupling import CouplingMap, check_coupling_config
 from ._flow import AbstractComposition, Contactomorphism, FlowConfig
-from ._contact import contact_vector_field
-from ._state import contact_form
+from ._contact import conformal_factor, contact_vector_field
 from ._integrate import latent_rollout
 from ._checks import (
     Integer, Real, check_choice, check_count, check_finite, check_positive, check_state,
@@ -111,18 +110,16 @@ class GCFConfig(ModelConfig):
         return cls(latent=latent, flow=FlowConfig(**flow), **data)
 
 
-def _members(method: str):
-    # Apply one map method with every ensemble member to one shared state.
+def _members(fn):
+    # Apply `fn(member, x)` with every ensemble member to one shared state.
     def apply(maps: AbstractComposition, x: Array) -> Array:
-        return eqx.filter_vmap(
-            lambda m, y: getattr(m, method)(y), in_axes=(eqx.if_array(0), None)
-        )(maps, x)
+        return eqx.filter_vmap(fn, in_axes=(eqx.if_array(0), None))(maps, x)
 
     return apply
 
 
-_encode_all = _members("forward_unchecked")
-_decode_all = _members("inverse_unchecked")
+_encode_all = _members(lambda m, x: m.forward_unchecked(x))
+_decode_all = _members(lambda m, z: m.inverse_unchecked(z))
 
 
 @eqx.filter_jit
@@ -258,15 +255,12 @@ class GCF(AbstractModel):
                 f"`hamiltonian` needs contact maps; this model's maps are {self.config.maps!r} "
                 "(their pulled-back field is not a contact Hamiltonian field)."
             )
-        e_s = jnp.zeros_like(x).at[-1].set(1.0)
 
-        def one(flows, x):
-            z, dz = jax.jvp(flows.forward_unchecked, (x,), (e_s,))
-            # phi* eta = a eta and eta(∂_s) = 1: the factor is eta(phi(x)) · ∂phi/∂s.
-            conformal = contact_form(z) @ dz
-            return self.config.latent_rate * self.latent(z) / conformal
+        def one(member, x):
+            z = member.forward_unchecked(x)
+            return self.config.latent_rate * self.latent(z) / conformal_factor(member.forward_unchecked, x)
 
-        return eqx.filter_vmap(one, in_axes=(eqx.if_array(0), None))(self.maps, x)
+        return _members(one)(self.maps, x)
 
     def hamiltonian(self, x: ArrayLike) -> Float[Array, " N"]:
         """Every member's ambient contact Hamiltonian at a state in the user's units: what the
@@ -292,9 +286,10 @@ class GCF(AbstractModel):
         """
         x = self._check(x, "x")
         norm = self.normaliser
-        # eta_user = (k / a²) eta and d/dt_user = k d/dt: H_user = (k / a)² H (see Normaliser).
-        scale = (norm.normalise_time(1.0) / norm.pos_scale) ** 2
-        return scale * _compiled(self, "hamiltonian_normalised", norm.normalise_state(x))
+        # eta_user = eta / action_scale and d/dt_user = time_scale d/dt: H scales as a
+        # velocity squared (see Normaliser).
+        H = _compiled(self, "hamiltonian_normalised", norm.normalise_state(x))
+        return H / norm.velocity_scale**2
 
     def sigma_x_normalised(self, x: Float[Array, " D"]) -> Float[Array, ""]:
         """`Var_n[phi_n^{-1}(mean_m phi_m(x))]`, summed over components (normalised `x`)."""

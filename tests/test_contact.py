@@ -106,3 +106,13 @@ def test_contact_residual_checks_state():
         gcf.contact_residual(lambda y: y, jnp.zeros(4))
     with pytest.raises(ValueError, match="floating"):
         gcf.contact_conditions(lambda y: y, jnp.arange(3))
+
+
+def test_conformal_factor_is_that_of_the_contact_conditions(x64, getkey):
+    # One JVP gives the factor that the full pulled-back form gives; a learned
+    # contactomorphism's factor is not 1, so the check can fail.
+    phi = gcf.Contactomorphism(2, num_flows=3, features=16, init_scale=0.3, key=getkey())
+    x = _state(getkey())
+    a, _, _ = gcf.contact_conditions(phi.forward, x)
+    np.testing.assert_allclose(gcf.conformal_factor(phi.forward, x), a, rtol=1e-12)
+    assert abs(float(a) - 1.0) > 1e-3

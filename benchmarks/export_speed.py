@@ -98,25 +98,44 @@ def main(argv=None):
         model = eqx.tree_at(lambda m: m.normaliser, model, dataset.normaliser)
         source = f"untrained, the demo's size ({DEMO_MODEL})"
     x = np.asarray(dataset.normaliser.denormalise_state(dataset.states[0][0]), np.float32)
-    rows = {}
+    fields = [
+        ("learned", None, "elementwise"),
+        ("learned", None, "matmul"),
+        ("controlled", gcf.evaluate.control_config(model, dataset), "elementwise"),
+    ]
     cores = ["all", "one"] if can_pin() else ["all"]
+    runs = {(name, contraction, core): [] for name, _, contraction in fields for core in cores}
     with tempfile.TemporaryDirectory() as tmp:
-        for name, control in [("learned", None), ("controlled", gcf.evaluate.control_config(model, dataset))]:
-            path = gcf.export_field(model, pathlib.Path(tmp) / f"{name}.jaxexport", control=control)
-            for core in cores:
-                runs = [call_times(path, x, args.calls, pin=core == "one") * 1e6 for _ in range(args.processes)]
-                times = np.concatenate(runs)
-                rows[f"{name}, {core}"] = {
-                    "field": name,
-                    "cores": core,
-                    "median_us": float(np.median(times)),
-                    "p99_us": float(np.quantile(times, 0.99)),
-                    "process_medians_us": [float(np.median(r)) for r in runs],
-                    "calls": args.calls,
-                    "processes": args.processes,
-                    "bytes": path.stat().st_size,
-                }
-                print(json.dumps(rows[f"{name}, {core}"]), flush=True)
+        paths = {
+            (name, contraction): gcf.export_field(
+                model, pathlib.Path(tmp) / f"{name}-{contraction}.jaxexport", control=control,
+                contraction=contraction,
+            )
+            for name, control, contraction in fields
+        }  # fmt: skip
+        # Processes of every field alternate, so that the neighbours' load falls on all alike.
+        for _ in range(args.processes):
+            for (name, contraction, core), times in runs.items():
+                times.append(call_times(paths[name, contraction], x, args.calls, pin=core == "one") * 1e6)
+        rows = {}
+        for (name, contraction, core), per_process in runs.items():
+            times = np.concatenate(per_process)
+            rows[f"{name}, {contraction}, {core}"] = {
+                "field": name,
+                "contraction": contraction,
+                "cores": core,
+                "median_us": float(np.median(times)),
+                "p99_us": float(np.quantile(times, 0.99)),
+                "process_medians_us": [float(np.median(r)) for r in per_process],
+                "calls": args.calls,
+                "processes": args.processes,
+                "bytes": paths[name, contraction].stat().st_size,
+            }
+            print(json.dumps(rows[f"{name}, {contraction}, {core}"]), flush=True)
+    for core in cores:
+        rows[f"learned, elementwise, {core}"]["speedup_over_matmul"] = (
+            rows[f"learned, matmul, {core}"]["median_us"] / rows[f"learned, elementwise, {core}"]["median_us"]
+        )
     settings = {
         "model": source, "calls": args.calls, "processes": args.processes, "backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()], "machine": platform.processor() or platform.machine(),
@@ -130,15 +149,22 @@ def main(argv=None):
         f"{args.calls} times on one state in each of {args.processes} such processes "
         f"({settings['backend']}, {os.cpu_count()} cores). "
         "Cores: `all`, the process free to use every core; `one`, pinned to one core before "
-        "`jax` starts, as a control loop is. Goal: well under 1000 µs.",
+        "`jax` starts, as a control loop is. Contraction: how the random-feature networks sum "
+        "(`export_field(contraction=...)`; `elementwise` is the default, `matmul` is training's "
+        "matrix products); the processes of all fields alternate. Goal: well under 1000 µs.",
         "",
-        "| field | cores | median µs | 99th percentile µs | each process's median µs | file bytes |",
-        "|---|---|---|---|---|---|",
+        "| field | contraction | cores | median µs | 99th percentile µs | each process's median µs | file bytes |",
+        "|---|---|---|---|---|---|---|",
     ]
     lines += [
-        f"| {r['field']} | {r['cores']} | {r['median_us']:.0f} | {r['p99_us']:.0f} | "
+        f"| {r['field']} | {r['contraction']} | {r['cores']} | {r['median_us']:.0f} | {r['p99_us']:.0f} | "
         f"{', '.join(f'{m:.0f}' for m in r['process_medians_us'])} | {r['bytes']} |"
         for r in rows.values()
+    ]
+    lines += [""] + [
+        f"Elementwise over matmul, learned field, {core} core(s): "
+        f"{rows[f'learned, elementwise, {core}']['speedup_over_matmul']:.2f}× faster."
+        for core in cores
     ]
     write_results(args.out, "export_speed", settings, rows, "\n".join(lines) + "\n", say=True)
     return rows

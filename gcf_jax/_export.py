@@ -28,9 +28,12 @@ from jax import export
 from ._checkpoint import write_atomic
 from ._checks import check_type
 from ._model import GCF
+from .nn import with_contraction
 
 
-def export_field(model, path, *, control=None, obstacle=None, dtype=jnp.float32) -> pathlib.Path:
+def export_field(
+    model, path, *, control=None, obstacle=None, dtype=jnp.float32, contraction: str = "elementwise"
+) -> pathlib.Path:
     """Serialise `model.vector_field` (user units) for one state of `dtype` to `path`.
 
     The exported program has no input checks (it returns NaN for a non-finite state).
@@ -43,6 +46,9 @@ def export_field(model, path, *, control=None, obstacle=None, dtype=jnp.float32)
       (and optionally a `gcf.control.Obstacle`) for the field of the uncertainty-aware
       control, the plan's solve compiled into the program (see `GCF.vector_field`).
     - `dtype`: the state's dtype in the exported program (default float32).
+    - `contraction`: how the random-feature networks sum (`gcf.nn.RFF`): `"elementwise"`
+      (default: fused products and sums, faster for the one state a call has) or
+      `"matmul"` (the matrix products that training uses). The same function to rounding.
 
     **Returns:** `path`. Load it with `jax.jit(jax.export.deserialize(bytes).call)` (see
     this module's notes for a fast loop).
@@ -61,6 +67,9 @@ def export_field(model, path, *, control=None, obstacle=None, dtype=jnp.float32)
         check_field_control(model, control, obstacle)
     elif obstacle is not None:
         raise ValueError("`obstacle` needs `control`: a gcf.control.ControlConfig.")
+    # One state a call: fused elementwise sums beat many tiny matrix products
+    # (`benchmarks/export_speed.py` times both).
+    model = with_contraction(model, contraction)
     params, static = eqx.partition((model, obstacle), eqx.is_array)
 
     def field(x):

@@ -9,6 +9,7 @@ that must not train (random frequencies, phases, centres) are wrapped in `Frozen
 from __future__ import annotations
 
 import abc
+import copy
 import math
 from typing import Literal
 
@@ -158,6 +159,11 @@ class RFF(AbstractScalarNet):
     - `init_scale`: standard deviation of the initial output weights.
     - `trig`: `"auto"` (polynomial cos/sin on the CPU in float32, native otherwise),
       `"native"` or `"poly"`.
+    - `contraction`: how `ω x` and the gradient's `Σ a_i sin(θ_i) ω_i` are summed:
+      `"matmul"` (matrix products, the fastest for batches: training) or `"elementwise"`
+      (products and sums that XLA fuses with the cos/sin: fewer, larger kernels for one
+      state, about a fifth faster for a single call on the CPU; `gcf.export_field` uses
+      it, via `with_contraction`). Both compute the same function to rounding.
     - `key`: a `jax.random` key.
 
     ```python
@@ -172,6 +178,7 @@ class RFF(AbstractScalarNet):
     in_dim: int = eqx.field(static=True)
     bound: float = eqx.field(static=True)
     trig: str = eqx.field(static=True)
+    contraction: str = eqx.field(static=True)
 
     def __init__(
         self,
@@ -182,6 +189,7 @@ class RFF(AbstractScalarNet):
         bound: float = 2.0,
         init_scale: float = 0.1,
         trig: str = "auto",  # a `Trig`; plain `str` so a bad value gets our ValueError
+        contraction: str = "matmul",
         key: PRNGKeyArray,
     ):
         check_count(in_dim=in_dim, features=features)
@@ -190,6 +198,7 @@ class RFF(AbstractScalarNet):
             raise ValueError(f"`init_scale` must be a number >= 0, got {init_scale!r}.")
         if trig not in ("auto", "native", "poly"):
             raise ValueError(f"`trig` must be 'auto', 'native' or 'poly', got {trig!r}.")
+        _check_contraction(contraction)
         k_omega, k_phase, k_weight = jr.split(key, 3)
         self.omega = Frozen(jr.normal(k_omega, (features, in_dim)) / bandwidth)
         self.phase = Frozen(jr.uniform(k_phase, (features,), maxval=2 * math.pi))
@@ -197,10 +206,15 @@ class RFF(AbstractScalarNet):
         self.in_dim = in_dim
         self.bound = float(bound)
         self.trig = trig
+        self.contraction = contraction
 
     def features(self, x: Float[Array, " n"]) -> tuple[Float[Array, " f"], Float[Array, " f"]]:
         """`(cos θ, sin θ)` with `θ = ω x + β`: the part another head may share."""
-        theta = self.omega.get() @ x + self.phase.get()
+        omega = self.omega.get()
+        if self.contraction == "elementwise":
+            theta = jnp.sum(omega * x, axis=-1) + self.phase.get()
+        else:
+            theta = omega @ x + self.phase.get()
         return cos_sin(theta, self.trig)
 
     def head(
@@ -208,13 +222,47 @@ class RFF(AbstractScalarNet):
     ) -> tuple[Float[Array, ""], Float[Array, " n"]]:
         """Value and gradient from precomputed features (see `features`)."""
         scale = math.sqrt(2.0 / self.weight.shape[0])
-        u = scale * (self.weight @ cos)
+        omega = self.omega.get()
+        if self.contraction == "elementwise":
+            u = scale * jnp.sum(self.weight * cos)
+            du = -scale * jnp.sum((self.weight * sin)[:, None] * omega, axis=0)
+        else:
+            u = scale * (self.weight @ cos)
+            du = -scale * ((self.weight * sin) @ omega)
         t = jnp.tanh(u)
-        du = -scale * ((self.weight * sin) @ self.omega.get())
         return self.bound * t, self.bound * (1 - t * t) * du
 
     def value_and_grad(self, x):
         return self.head(*self.features(x))
+
+
+_CONTRACTIONS = ("matmul", "elementwise")
+
+
+def _check_contraction(contraction):
+    if contraction not in _CONTRACTIONS:
+        raise ValueError(f"`contraction` must be one of {_CONTRACTIONS}, got {contraction!r}.")
+
+
+def with_contraction(tree: PyTree, contraction: str) -> PyTree:
+    """`tree` with every `RFF` in it set to `contraction` (`"matmul"` or `"elementwise"`,
+    see `RFF`): the same function, compiled for batches or for single calls.
+
+    ```python
+    fast_single = gcf.nn.with_contraction(model, "elementwise")
+    ```
+    """
+    _check_contraction(contraction)
+
+    def convert(node):
+        if isinstance(node, RFF) and node.contraction != contraction:
+            # A static field, which `eqx.tree_at` cannot reach: a shallow copy shares the
+            # arrays and changes only the field.
+            node = copy.copy(node)
+            object.__setattr__(node, "contraction", contraction)
+        return node
+
+    return jax.tree.map(convert, tree, is_leaf=lambda n: isinstance(n, RFF))
 
 
 class RBF(AbstractScalarNet):

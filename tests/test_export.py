@@ -55,6 +55,11 @@ def test_exported_field_loads_without_the_library(skill, tmp_path):
     subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     got = np.load(tmp_path / "xdot.npy")
     np.testing.assert_allclose(got, model.vector_field(x0), rtol=1e-5, atol=1e-6)
+    # Training's matrix products give the same exported field.
+    matmul = gcf.export_field(model, tmp_path / "matmul.jaxexport", contraction="matmul")
+    from jax import export
+
+    np.testing.assert_allclose(export.deserialize(matmul.read_bytes()).call(x0), got, rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="path"):
         gcf.export_field(model, tmp_path)
     with pytest.raises(ValueError, match="model"):

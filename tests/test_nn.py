@@ -78,6 +78,27 @@ def test_poly_and_native_rff_agree(getkey):
         np.testing.assert_allclose(a, b, atol=1e-5)
 
 
+def test_elementwise_contraction_is_the_same_function(x64, getkey):
+    net = RFF(3, features=16, init_scale=1.0, key=getkey())
+    fast = gcf.nn.with_contraction(net, "elementwise")
+    assert (net.contraction, fast.contraction) == ("matmul", "elementwise")
+    assert fast.weight is net.weight  # arrays shared, only the summation changes
+    xs = jr.normal(getkey(), (7, 3), dtype=jnp.float64)
+    for a, b in zip(jax.vmap(net.value_and_grad)(xs), jax.vmap(fast.value_and_grad)(xs)):
+        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13)
+    # Through a whole model, and back.
+    model = gcf.GCF(2, ensemble=2, num_flows=2, features=8, key=getkey())
+    x = jr.normal(getkey(), (5,), dtype=jnp.float64) * 0.3
+    converted = gcf.nn.with_contraction(model, "elementwise")
+    nets = [n for n in jax.tree.leaves(converted, is_leaf=lambda n: isinstance(n, RFF)) if isinstance(n, RFF)]
+    assert nets and all(n.contraction == "elementwise" for n in nets)
+    np.testing.assert_allclose(converted.vector_field(x), model.vector_field(x), rtol=1e-12, atol=1e-13)
+    back = gcf.nn.with_contraction(converted, "matmul")
+    assert eqx.tree_equal(back, model)
+    with pytest.raises(ValueError, match="contraction"):
+        gcf.nn.with_contraction(model, "einsum")
+
+
 def test_trainable_and_count(getkey):
     net = RFF(2, features=200, key=getkey())
     assert gcf.count_params(net) == 200
@@ -110,6 +131,7 @@ def test_frozen_gets_no_gradient(getkey):
         (dict(bound=-1.0), "bound"),
         (dict(init_scale=-0.1), "init_scale"),
         (dict(trig="fast"), "trig"),
+        (dict(contraction="dot"), "contraction"),
     ],
 )
 def test_rff_bad_hyperparameters(kwargs, match, key):

@@ -231,12 +231,12 @@ def cmd_demo(args):
 
 # Flags that set GCF's model or loss: refused for the baselines, which have neither.
 _GCF_FLAGS = (
-    "config", "ensemble", "flows", "features", "latent_rate", "latent_damping", "w_z", "w_p",
-    "w_goal", "decoders", "stride",
+    "config", "ensemble", "flows", "features", "bandwidth", "latent_rate", "latent_damping", "w_z",
+    "w_p", "w_goal", "decoders", "stride",
 )  # fmt: skip
 # Flags that set a run's configuration: `--resume` takes it from the run instead.
 _RUN_FLAGS = (
-    "model", "dataset", "config", "ensemble", "flows", "features", "lr", "lr_final", "horizon",
+    "model", "dataset", "config", "ensemble", "flows", "features", "bandwidth", "lr", "lr_final", "horizon",
     "horizon_epochs", "w_z", "w_p", "w_goal", "decoders", "latent_damping", "latent_rate",
     "seed", "root", "chunk", "data", "stride",
 )  # fmt: skip
@@ -281,7 +281,7 @@ def cmd_train(args):
     )  # fmt: skip
     given = dict(
         ensemble=args.ensemble, num_flows=args.flows, features=args.features,
-        latent_rate=args.latent_rate,
+        bandwidth=args.bandwidth, latent_rate=args.latent_rate,
     )  # fmt: skip
     if args.latent_damping is not None:
         from .hamiltonians import Damped
@@ -544,8 +544,17 @@ def _parser() -> _Parser:
         "--ensemble", type=_count, default=None,
         help=f"ensemble members N (default {DEMO_MODEL['ensemble']}; 1 has no uncertainty)",
     )
-    p.add_argument("--flows", type=_count, default=None, help="flows per member (default 12)")
-    p.add_argument("--features", type=_count, default=None, help="RFF features (default 200)")
+    p.add_argument(
+        "--flows", type=_count, default=None, help=f"flows per member (default {DEMO_MODEL['num_flows']})"
+    )
+    p.add_argument(
+        "--features", type=_count, default=None, help=f"RFF features (default {DEMO_MODEL['features']})"
+    )
+    p.add_argument(
+        "--bandwidth", type=_positive, default=None,
+        help=f"RFF length scale in normalised units: frequencies ~ N(0, 1/bandwidth²); smaller "
+        f"fits sharper turns (default {DEMO_MODEL['bandwidth']}; the paper's is 1)",
+    )
     p.add_argument(
         "--config", choices=CONFIGURATIONS, default=None,
         help="named training configuration (gcf_jax.recipes.configuration; default demo)",

@@ -48,8 +48,11 @@ _VARIANTS = {"diffeo": ("gcf", {"maps": "diffeo"})}
 
 # The demo's model: the paper's H_B on a doubled latent clock, so that a demonstration lasts
 # long enough for the latent state to near its attractor and rollouts that run past the data
-# settle at the goal; the paper's independent V and F networks (docs/guide.md).
-DEMO_MODEL = dict(ensemble=5, num_flows=12, features=200, shared_features=False, latent_rate=2.0)
+# settle at the goal; the paper's independent V and F networks, with random features of half
+# the paper's length scale, which the normalised data's turns need (docs/guide.md).
+DEMO_MODEL = dict(
+    ensemble=5, num_flows=12, features=200, bandwidth=0.5, shared_features=False, latent_rate=2.0
+)
 
 # Named training configurations (`configuration(name)`); docs/guide.md has the measurements
 # behind each setting.

@@ -15,7 +15,7 @@ from gcf_jax import cli, recipes
 
 # One tiny configuration for every run of the command in the tests: one compilation.
 TINY = ["--dataset", "damped_oscillator", "--config", "paper", "--chunk", "10", "--ensemble", "2",
-        "--flows", "2", "--features", "8"]  # fmt: skip
+        "--flows", "2", "--features", "8", "--bandwidth", "0.7"]  # fmt: skip
 
 
 
@@ -44,6 +44,7 @@ def test_train_writes_a_loadable_run(run_dir):
     assert len(history["loss"]) == 10 and history["epoch"] == [10]
     run = json.loads((run_dir / "run.json").read_text())
     assert run["dataset"] == "damped_oscillator" and run["train"]["epochs"] == 10
+    assert json.loads((run_dir / "model.json").read_text())["flow"]["bandwidth"] == 0.7
     assert not [p for p in run_dir.iterdir() if p.name.startswith(".")]  # no temporary files
 
 

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import gcf_jax as gcf
-from gcf_jax.recipes import configuration, train_run
+from gcf_jax.recipes import DEMO_MODEL, configuration, train_run
 
 from _results import write_results
 
@@ -158,13 +158,14 @@ def main(argv=None):
     args = parser.parse_args(argv)
     epochs = 20 if args.quick and args.epochs is None else args.epochs
     base = configuration("demo", epochs=epochs, seed=args.seed)
-    settings = {"dataset": SPEC, "epochs": base.epochs, "seed": args.seed, "quick": args.quick}
+    model = {**DEMO_MODEL, **(QUICK_MODEL if args.quick else {})}  # what train_run builds
+    settings = {"dataset": SPEC, "epochs": base.epochs, "seed": args.seed, "quick": args.quick, "model": dict(model)}
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
         for i, (training, changes) in enumerate(TRAININGS.items()):
             run_dir = pathlib.Path(args.run_dir or tmp) / f"training_{i}"
             model, dataset, _, seconds = train_run(
-                SPEC, run_dir, config=dataclasses.replace(base, **changes), **(QUICK_MODEL if args.quick else {})
+                SPEC, run_dir, config=dataclasses.replace(base, **changes), **model
             )
             rows[training] = {**measure(model, dataset), "train_seconds": seconds}
             print(training, rows[training], flush=True)

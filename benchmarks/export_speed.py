@@ -102,6 +102,7 @@ def main(argv=None):
         ("learned", None, "elementwise"),
         ("learned", None, "matmul"),
         ("controlled", gcf.evaluate.control_config(model, dataset), "elementwise"),
+        ("controlled", gcf.evaluate.control_config(model, dataset), "matmul"),
     ]
     cores = ["all", "one"] if can_pin() else ["all"]
     runs = {(name, contraction, core): [] for name, _, contraction in fields for core in cores}
@@ -132,10 +133,11 @@ def main(argv=None):
                 "bytes": paths[name, contraction].stat().st_size,
             }
             print(json.dumps(rows[f"{name}, {contraction}, {core}"]), flush=True)
-    for core in cores:
-        rows[f"learned, elementwise, {core}"]["speedup_over_matmul"] = (
-            rows[f"learned, matmul, {core}"]["median_us"] / rows[f"learned, elementwise, {core}"]["median_us"]
-        )
+    for name in ("learned", "controlled"):
+        for core in cores:
+            rows[f"{name}, elementwise, {core}"]["speedup_over_matmul"] = (
+                rows[f"{name}, matmul, {core}"]["median_us"] / rows[f"{name}, elementwise, {core}"]["median_us"]
+            )
     settings = {
         "model": source, "calls": args.calls, "processes": args.processes, "backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()], "machine": platform.processor() or platform.machine(),
@@ -150,8 +152,9 @@ def main(argv=None):
         f"({settings['backend']}, {os.cpu_count()} cores). "
         "Cores: `all`, the process free to use every core; `one`, pinned to one core before "
         "`jax` starts, as a control loop is. Contraction: how the random-feature networks sum "
-        "(`export_field(contraction=...)`; `elementwise` is the default, `matmul` is training's "
-        "matrix products); the processes of all fields alternate. Goal: well under 1000 µs.",
+        "(`export_field(contraction=...)`: `elementwise`, fused products and sums, the default for "
+        "the learned field; `matmul`, training's matrix products, the default for the controlled "
+        "field); the processes of all fields alternate. Goal: well under 1000 µs.",
         "",
         "| field | contraction | cores | median µs | 99th percentile µs | each process's median µs | file bytes |",
         "|---|---|---|---|---|---|---|",
@@ -162,8 +165,9 @@ def main(argv=None):
         for r in rows.values()
     ]
     lines += [""] + [
-        f"Elementwise over matmul, learned field, {core} core(s): "
-        f"{rows[f'learned, elementwise, {core}']['speedup_over_matmul']:.2f}× faster."
+        f"- {name} field, {core} core(s): elementwise takes "
+        f"{1 / rows[f'{name}, elementwise, {core}']['speedup_over_matmul']:.2f}× the time of matmul."
+        for name in ("learned", "controlled")
         for core in cores
     ]
     write_results(args.out, "export_speed", settings, rows, "\n".join(lines) + "\n", say=True)

@@ -158,14 +158,16 @@ def main(argv=None):
     args = parser.parse_args(argv)
     epochs = 20 if args.quick and args.epochs is None else args.epochs
     base = configuration("demo", epochs=epochs, seed=args.seed)
-    model = {**DEMO_MODEL, **(QUICK_MODEL if args.quick else {})}  # what train_run builds
-    settings = {"dataset": SPEC, "epochs": base.epochs, "seed": args.seed, "quick": args.quick, "model": dict(model)}
+    model_kwargs = {**DEMO_MODEL, **(QUICK_MODEL if args.quick else {})}  # what train_run builds
+    settings = {
+        "dataset": SPEC, "epochs": base.epochs, "seed": args.seed, "quick": args.quick, "model": dict(model_kwargs)
+    }  # fmt: skip
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
         for i, (training, changes) in enumerate(TRAININGS.items()):
             run_dir = pathlib.Path(args.run_dir or tmp) / f"training_{i}"
             model, dataset, _, seconds = train_run(
-                SPEC, run_dir, config=dataclasses.replace(base, **changes), **model
+                SPEC, run_dir, config=dataclasses.replace(base, **changes), **model_kwargs
             )
             rows[training] = {**measure(model, dataset), "train_seconds": seconds}
             print(training, rows[training], flush=True)

@@ -32,7 +32,7 @@ from .nn import with_contraction
 
 
 def export_field(
-    model, path, *, control=None, obstacle=None, dtype=jnp.float32, contraction: str = "elementwise"
+    model, path, *, control=None, obstacle=None, dtype=jnp.float32, contraction: str | None = None
 ) -> pathlib.Path:
     """Serialise `model.vector_field` (user units) for one state of `dtype` to `path`.
 
@@ -47,8 +47,11 @@ def export_field(
       control, the plan's solve compiled into the program (see `GCF.vector_field`).
     - `dtype`: the state's dtype in the exported program (default float32).
     - `contraction`: how the random-feature networks sum (`gcf.nn.RFF`): `"elementwise"`
-      (default: fused products and sums, faster for the one state a call has) or
-      `"matmul"` (the matrix products that training uses). The same function to rounding.
+      (fused products and sums: the learned field's one state a call is faster so) or
+      `"matmul"` (the matrix products that training uses: faster for the controlled field,
+      whose plan differentiates batches of rollouts). The same function to rounding.
+      Default None: the faster of the two for the field asked for
+      (`benchmarks/export_speed.py`).
 
     **Returns:** `path`. Load it with `jax.jit(jax.export.deserialize(bytes).call)` (see
     this module's notes for a fast loop).
@@ -67,8 +70,10 @@ def export_field(
         check_field_control(model, control, obstacle)
     elif obstacle is not None:
         raise ValueError("`obstacle` needs `control`: a gcf.control.ControlConfig.")
-    # One state a call: fused elementwise sums beat many tiny matrix products
-    # (`benchmarks/export_speed.py` times both).
+    if contraction is None:
+        # One state a call: fused elementwise sums beat many tiny matrix products; the
+        # plan's solve is batched work (`benchmarks/export_speed.py` times both).
+        contraction = "matmul" if control is not None else "elementwise"
     model = with_contraction(model, contraction)
     params, static = eqx.partition((model, obstacle), eqx.is_array)
 

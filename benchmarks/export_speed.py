@@ -98,11 +98,11 @@ def main(argv=None):
         model = eqx.tree_at(lambda m: m.normaliser, model, dataset.normaliser)
         source = f"untrained, the demo's size ({DEMO_MODEL})"
     x = np.asarray(dataset.normaliser.denormalise_state(dataset.states[0][0]), np.float32)
+    controller = gcf.evaluate.control_config(model, dataset)
     fields = [
-        ("learned", None, "elementwise"),
-        ("learned", None, "matmul"),
-        ("controlled", gcf.evaluate.control_config(model, dataset), "elementwise"),
-        ("controlled", gcf.evaluate.control_config(model, dataset), "matmul"),
+        (name, control, contraction)
+        for name, control in (("learned", None), ("controlled", controller))
+        for contraction in ("elementwise", "matmul")
     ]
     cores = ["all", "one"] if can_pin() else ["all"]
     runs = {(name, contraction, core): [] for name, _, contraction in fields for core in cores}

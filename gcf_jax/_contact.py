@@ -44,6 +44,14 @@ def _pullback(phi: Callable, x: Array) -> tuple[Array, Array]:
     return contact_form(z) @ jac, contact_form(x)
 
 
+def image_and_conformal_factor(phi: Callable[[Array], Array], x: ArrayLike) -> tuple[Array, Float[Array, ""]]:
+    """`(phi(x), a(x))`: the image and the conformal factor (`phi*η = a η`) from one JVP,
+    for callers that need both (see `conformal_factor`)."""
+    x = jnp.asarray(x)
+    z, dz = jax.jvp(phi, (x,), (jnp.zeros_like(x).at[-1].set(1.0),))
+    return z, contact_form(z) @ dz
+
+
 def conformal_factor(phi: Callable[[Array], Array], x: ArrayLike) -> Float[Array, ""]:
     """The conformal factor `a(x)` of a contact map, `phi*η = a η`, from one JVP.
 
@@ -55,9 +63,7 @@ def conformal_factor(phi: Callable[[Array], Array], x: ArrayLike) -> Float[Array
     a = gcf.conformal_factor(phi.forward_unchecked, x)
     ```
     """
-    x = jnp.asarray(x)
-    z, dz = jax.jvp(phi, (x,), (jnp.zeros_like(x).at[-1].set(1.0),))
-    return contact_form(z) @ dz
+    return image_and_conformal_factor(phi, x)[1]
 
 
 def contact_residual(phi: Callable[[Array], Array], x: ArrayLike) -> Float[Array, ""]:

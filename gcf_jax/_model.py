@@ -14,7 +14,7 @@ from jaxtyping import Array, ArrayLike, Float, PRNGKeyArray
 from . import hamiltonians
 from ._coupling import CouplingMap, check_coupling_config
 from ._flow import AbstractComposition, Contactomorphism, FlowConfig
-from ._contact import conformal_factor, contact_vector_field
+from ._contact import contact_vector_field, image_and_conformal_factor
 from ._integrate import latent_rollout
 from ._checks import (
     Integer, Real, check_choice, check_count, check_finite, check_positive, check_state,
@@ -257,8 +257,9 @@ class GCF(AbstractModel):
             )
 
         def one(member, x):
-            z = member.forward_unchecked(x)
-            return self.config.latent_rate * self.latent(z) / conformal_factor(member.forward_unchecked, x)
+            # The JVP's primal is the encoding: one pass through the map gives both.
+            z, a = image_and_conformal_factor(member.forward_unchecked, x)
+            return self.config.latent_rate * self.latent(z) / a
 
         return _members(one)(self.maps, x)
 

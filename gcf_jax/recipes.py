@@ -66,7 +66,7 @@ _CONFIGURATIONS = {
     "demo": dict(
         epochs=650, lr=1e-2, chunk=25, decoders="all", keep_best=True,
         w_z=0.0, w_p=0.01, w_s=0.1, w_goal=0.1, w_reach=0.5, reach_starts=8, reach_steps=30,
-        w_agree=0.3, stride=2,
+        w_agree=1.0, stride=2,
     ),
     # The paper's Algorithm 2 (decoders drawn with replacement) with eq. 10's latent term,
     # on the demo's schedule.

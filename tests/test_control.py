@@ -142,13 +142,13 @@ def test_generalisation_reports_ratios(model, data, config):
     assert np.asarray(result["positions"]).shape == (4, 11, 2)
 
 
-def test_safe_stop_under_load():
+def test_proxy_stop_under_load():
     # Near-identity maps: the reference is the latent flow itself.
     model = gcf.GCF(2, key=jr.key(0), ensemble=2, num_flows=2, features=16, init_scale=1e-3)
     x0 = jnp.array([-0.45, 0.35, 0.0, 0.0, 0.0])
     runs = {
-        (name, drag): gcf.control.track(model, x0, 1500, safe=safe, drag=drag, budget=0.15)
-        for name, safe in [("B", False), ("C", True)]
+        (name, drag): gcf.control.track(model, x0, 1500, stop=stop, drag=drag, budget=0.15)
+        for name, stop in [("B", None), ("C", "proxy")]
         for drag in (0.0, 0.5)
     }
     end = {k: float(jnp.linalg.norm(r.positions[-1])) for k, r in runs.items()}
@@ -160,23 +160,99 @@ def test_safe_stop_under_load():
     assert work[("B", 0.5)] > work[("B", 0.0)] + 0.2
     assert end[("C", 0.5)] > 0.3 * start  # loaded H_C stops early
     assert work[("C", 0.5)] < work[("B", 0.5)]
-    # H_B overdraws its budget; H_C's reference slows as b² and comes to rest as it runs out.
+    # H_B overdraws its budget; the proxy's reference slows as b² and comes to rest as it runs out.
     loaded = runs[("C", 0.5)]
     assert float(runs[("B", 0.5)].budget[-1]) == 0.0 and float(loaded.budget[-1]) < 0.2
     moved = lambda a, b: float(jnp.linalg.norm(loaded.reference[b] - loaded.reference[a]))
     assert moved(-100, -1) < 0.02 * moved(0, 99)
 
 
-def test_safe_stop_keeps_the_trained_orbit(model):
-    # The budget lives outside the latent state: with the budget unspent, H_C's reference
+def test_proxy_stop_keeps_the_trained_orbit(model):
+    # The budget lives outside the latent state: with the budget unspent, the proxy's reference
     # visits H_B's latent orbit, only later; the decoded reference never jumps.
     x0 = jnp.array([0.3, -0.2, 0.0, 0.0, 0.0])
     b = gcf.control.track(model, x0, 60, budget=None)
-    c = gcf.control.track(model, x0, 60, safe=True, budget=1e3)
+    c = gcf.control.track(model, x0, 60, stop="proxy", budget=1e3)
     assert np.allclose(b.reference[0], c.reference[0])
     assert float(jnp.max(jnp.abs(c.reference - b.reference))) < 0.05 * float(
         jnp.max(jnp.abs(b.reference - b.reference[0]))
     ) + 1e-6
+
+
+def _safe_model(**kwargs):
+    # Near-identity maps over the safe latent: the reference is H_C's own flow.
+    return gcf.GCF(2, latent="safe", ensemble=2, num_flows=2, features=16, init_scale=1e-3, key=jr.key(0), **kwargs)
+
+
+SAFE_X0 = [-0.45, 0.35, 0.0, 0.0, 1.0]  # normalised; at rest, the full budget s = 1
+
+
+def test_contact_stop_needs_the_safe_latent(model):
+    x0 = jnp.asarray(SAFE_X0)
+    with pytest.raises(ValueError, match="`stop='contact'`.*`model`.*'damped'"):
+        gcf.control.track(model, x0, 5, stop="contact")
+    safe = _safe_model()
+    with pytest.raises(ValueError, match="`x0`.*latent action s > 0"):
+        gcf.control.track(safe, x0.at[-1].set(-0.5), 5, stop="contact")
+    with pytest.raises(ValueError, match="`budget`"):
+        gcf.control.track(safe, x0, 5, stop="contact", budget=0.0)
+    with pytest.raises(ValueError, match="`stop`"):
+        gcf.control.track(safe, x0, 5, stop="safe")
+
+
+def test_contact_stop_under_load():
+    model = _safe_model()
+    x0 = jnp.asarray(SAFE_X0)
+    start = float(jnp.linalg.norm(x0[:2]))
+    run = lambda drag, budget, steps=1500: gcf.control.track(model, x0, steps, stop="contact", drag=drag, budget=budget)
+    # What the task costs without a budget, unloaded and loaded: as with one far above it.
+    free = {drag: run(drag, None) for drag in (0.0, 1.0)}
+    np.testing.assert_allclose(run(1.0, 1e9).positions, free[1.0].positions, atol=1e-6)
+    for r in free.values():  # both reach the goal, as H_B does
+        assert float(jnp.linalg.norm(r.positions[-1])) < 0.02
+    cost = {drag: float(r.spent[-1]) for drag, r in free.items()}
+    assert cost[1.0] > 10 * cost[0.0]
+    budget = 0.5 * (cost[0.0] + cost[1.0])
+    unloaded, loaded = run(0.0, budget, 3000), run(1.0, budget, 3000)
+    assert float(jnp.linalg.norm(unloaded.positions[-1])) < 0.02
+    assert float(loaded.spent[-1]) <= budget * (1 + 1e-4)
+    assert float(jnp.linalg.norm(loaded.positions[-1])) > 0.3 * start  # stops early
+    # The latent action is the budget left: H_C's field shrinks with it, and the reference
+    # slows to rest as the budget runs out (b falls like 1/t, never quite to 0).
+    np.testing.assert_allclose(loaded.latents[:, -1], loaded.budget * loaded.latents[0, -1], rtol=1e-6)
+    np.testing.assert_allclose(loaded.action, loaded.latents[:, -1], atol=1e-2)  # near-identity maps
+    speed = loaded.reference_speed()
+    assert float(loaded.budget[-1]) < 0.15 and speed[-1] < 0.02 * speed.max()
+
+
+def test_contact_stop_rests_once_the_budget_is_spent(x64):
+    # A budget that the first steps spend: from then on the latent action is 0, where every
+    # component of H_C's field vanishes, and the reference stands still.
+    model = _safe_model()
+    x0 = jnp.asarray(SAFE_X0)
+    r = gcf.control.track(model, x0, 200, stop="contact", drag=1.0, budget=1e-5)
+    spent = int(np.argmax(np.asarray(r.budget) == 0.0))
+    assert 0 < spent < 10
+    speed = r.reference_speed()
+    assert speed[0] > 0 and np.all(speed[spent:] == 0.0)
+    assert np.all(np.asarray(r.latents[spent:, -1]) == 0.0)
+    # The drag holds the mass at the resting reference: no work after the step that spent
+    # the budget.
+    assert np.all(np.asarray(r.velocities[spent + 1 :]) == 0.0)
+    assert np.all(np.asarray(r.spent[spent:]) == float(r.spent[spent]))
+
+
+def test_safe_latent_steps_keep_the_contact_law(x64):
+    # What the contact variant integrates: fixed RK4 steps of H_C (no exact splitting) at
+    # the tracking step. Along them dH/dt = -H ∂H/∂s, i.e. H(t) = H(0) exp(-∫ ∂H/∂s dt).
+    H = gcf.hamiltonians.safe
+    n, dt = 400, 2 * 0.0095
+    zs = gcf.latent_rollout(H, jnp.array([0.4, -0.3, 0.2, 0.1, 0.8]), jnp.full(n, dt))
+    h = jax.vmap(H)(zs)
+    rate = jax.vmap(jax.grad(H))(zs)[:, -1]
+    integral = jnp.concatenate([jnp.zeros(1), jnp.cumsum(dt / 3 * (rate[:-2:2] + 4 * rate[1:-1:2] + rate[2::2]))])
+    assert float(h[-1]) < 0.8 * float(h[0])  # it dissipates
+    np.testing.assert_allclose(h[::2], h[0] * jnp.exp(-integral), rtol=1e-7)
 
 
 @pytest.mark.parametrize(
@@ -215,5 +291,3 @@ def test_bad_input(model, data, config):
         gcf.control.rollout(model, jnp.zeros(5), 5, config=config, obstacle=bad)
     with pytest.raises(ValueError, match="budget"):
         gcf.control.track(model, jnp.zeros(5), 5, budget=-1.0)
-    with pytest.raises(ValueError, match="budget"):
-        gcf.control.track(model, jnp.zeros(5), 5, safe=True, budget=None)

@@ -41,6 +41,7 @@ drivers=(
   "ablations.py hamiltonian_terms"
   "ablations.py networks"
   "interpretability.py"
+  "safe_stop.py"
 )
 
 if [ "$dry" = 1 ]; then

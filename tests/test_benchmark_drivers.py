@@ -1,5 +1,5 @@
 """The experiment drivers of `benchmarks/` (`ablations.py`, `handwriting.py`, `quantum.py`,
-`gpu.sh`, `export_speed.py`, `interpretability.py`, `ef_official.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
+`gpu.sh`, `export_speed.py`, `interpretability.py`, `ef_official.py`, `safe_stop.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
 ordering sentences say whether the paper's ordering holds."""
 
 import dataclasses
@@ -121,7 +121,9 @@ def test_gpu_script_runs_every_experiment_driver():
     commands = full.stdout.splitlines()
     scripts = {line.split()[1] for line in commands}
     assert all((BENCH.parent / s).is_file() for s in scripts), scripts
-    drivers = {"spring_mesh", "quantum", "handwriting", "fit_and_reach", "baselines", "ablations", "interpretability"}
+    drivers = {
+        "spring_mesh", "quantum", "handwriting", "fit_and_reach", "baselines", "ablations", "interpretability", "safe_stop"
+    }  # fmt: skip
     assert {pathlib.Path(s).stem for s in scripts} == drivers
     assert all(line.endswith("--out benchmarks/results") for line in commands)
     # A quick run writes elsewhere: it never overwrites the full results.
@@ -189,3 +191,60 @@ def test_ef_official_feeds_the_official_loaders_targets(bench, tmp_path):
     with pytest.raises(SystemExit) as exit:  # not a clone of the official repository
         ef_official.main(["--official", str(tmp_path)])
     assert exit.value.code == 2
+
+
+@pytest.fixture(scope="module")
+def safe_stop(bench):
+    import safe_stop
+
+    return safe_stop
+
+
+def test_safe_stop_ordering_reads_the_measured_rows(safe_stop):
+    # Without a budget each variant would end `free` from the goal.
+    row = lambda work, distance, at_rest, spent, free=0.01: {
+        "positive_work": work, "final_distance": distance, "completes": distance < safe_stop.EPS,
+        "reference_at_rest": at_rest, "stops_early": at_rest and distance >= safe_stop.EPS,
+        "spent_over_budget": spent, "unbudgeted_final_distance": free,
+    }  # fmt: skip
+    rows = {
+        "H_B unloaded": row(0.1, 0.01, True, 0.2), "H_B loaded": row(0.9, 0.01, True, 1.8),
+        "H_C unloaded": row(0.2, 0.01, True, 0.4), "H_C loaded": row(0.4, 0.2, True, 0.8),
+    }  # fmt: skip
+    assert safe_stop.ordering(rows).endswith("where the unloaded one completes): holds.")
+    rows["H_C loaded"] = row(0.6, 0.01, True, 1.2)
+    sentence = safe_stop.ordering(rows)
+    assert "does not: H_C loaded completes" in sentence
+    assert "1.20 times its budget" in sentence
+    rows["H_C unloaded"] = row(0.2, 0.15, True, 0.4)
+    assert "H_C unloaded stops early too (0.150" in safe_stop.ordering(rows)
+    # A model that does not reach the goal without a budget cannot show the ordering.
+    rows["H_C unloaded"] = row(0.2, 0.12, True, 0.4, free=0.11)
+    assert "the trained H_C ends 0.110 from it even without a budget" in safe_stop.ordering(rows)
+    rows["H_B loaded"] = row(0.05, 0.3, False, 0.1)
+    assert "completing within 0.02 only unloaded" in safe_stop.ordering(rows)
+    # The rest time is where the mask holds from to the end.
+    times = np.arange(5.0)
+    assert safe_stop.first_time(times, [True, False, True, True, True]) == 2.0
+    assert safe_stop.first_time(times, [True] * 5) == 0.0 and safe_stop.first_time(times, [True] * 4 + [False]) is None
+
+
+def test_quick_safe_stop_run_writes_both_files(safe_stop, tmp_path):
+    rows = safe_stop.main(["--quick", "--out", str(tmp_path)])
+    variants = {label for label, _, _ in safe_stop.VARIANTS}
+    assert set(rows) == {f"{v} {load}" for v in variants for load in ("unloaded", "loaded")}
+    record = json.loads((tmp_path / "safe_stop.json").read_text())
+    settings = record["settings"]
+    assert settings["quick"] and set(settings["models"]) == {"damped", "safe"}
+    assert settings["models"]["safe"]["model"]["latent"] == "safe"
+    budgets = settings["budgets"]
+    for b in budgets.values():
+        assert b["cost_unloaded"] < b["budget"] < b["cost_loaded"]
+    for name, row in rows.items():
+        budget = budgets["H_C" if name.startswith("H_C ") and "proxy" not in name else "H_B"]["budget"]
+        assert row["budget"] == budget and np.isfinite(row["work"]) and row["positive_work"] > 0, name
+    # H_B runs on whatever it costs: the loaded run overdraws, the unloaded one does not.
+    assert rows["H_B loaded"]["spent_over_budget"] > 1 > rows["H_B unloaded"]["spent_over_budget"]
+    text = (tmp_path / "safe_stop.md").read_text()
+    assert "| H_C | loaded |" in text and "| H_C proxy | unloaded |" in text
+    assert "The paper's ordering" in text and ("holds." in text or "does not: " in text)

@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import gcf_jax as gcf
-from gcf_jax.recipes import DEMO_DATASET, configuration, load_run, train_run
+from gcf_jax.recipes import DEMO_DATASET, configuration, load_run, run_differences, train_run
 
 from _results import write_results
 
@@ -63,20 +63,16 @@ def model_for(latent: str, runs: pathlib.Path, args) -> tuple:
     if args.quick:
         config = dataclasses.replace(config, epochs=args.epochs or 4, chunk=2, progress=False)
     fields = dict(QUICK_MODEL) if args.quick else {}
-    if (path / "model.json").exists():
-        model, dataset = load_run(path)
+    reused = (path / "run.json").exists()
+    if reused:
         # A run of another training is not this experiment's (the demo's configuration moves on).
-        train = {k: v for k, v in dataclasses.asdict(config).items() if k != "progress"}
-        saved = json.loads((path / "run.json").read_text())["train"]
-        changed = sorted(k for k in train if json.loads(json.dumps(train[k])) != saved.get(k))
-        if model.latent.name != latent or changed:
-            why = f"the {model.latent.name!r} latent" if model.latent.name != latent else f"another training ({', '.join(changed)})"
-            raise SystemExit(f"{path} holds a run of {why}: remove it, or pass --runs DIR to train elsewhere.")
-        reused = True
+        changed = run_differences(path, DEMO_DATASET, config=config, seed=args.seed, latent=latent, **fields)
+        if changed:
+            raise SystemExit(f"{path} holds a run of another configuration ({'; '.join(changed)}): remove it, or pass --runs DIR to train elsewhere.")
+        model, dataset = load_run(path)
     else:
         print(f"training GCF over the {latent} latent on {DEMO_DATASET} into {path} ({config.epochs} epochs)...", flush=True)
         model, dataset, _, _ = train_run(DEMO_DATASET, path, config=config, seed=args.seed, latent=latent, **fields)
-        reused = False
     record = json.loads((path / "run.json").read_text())
     history = json.loads((path / "history.json").read_text())
     losses = np.asarray(history["loss"], dtype=float)

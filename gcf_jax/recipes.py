@@ -7,7 +7,7 @@ directories from here, so that each is written once:
 - `DEMO_MODEL`, `configuration(name)`: the model and training of `gcf demo` and `gcf train`
   (`"demo"`), the paper's Algorithm 2 with eq. 10's latent term on the demo's schedule
   (`"algorithm2"`), and the paper's training as printed (`"paper"`).
-- `train_run`, `resume_run`, `save_run`, `load_run`, `load_or_train`: a trained model with
+- `train_run`, `resume_run`, `save_run`, `load_run`, `load_or_train`, `run_differences`: a trained model with
   the spec of its dataset, in a run directory that `gcf evaluate/predict/rollout` read.
 
 A run directory holds the model (`model.eqx`, `model.json`), the spec of its dataset
@@ -288,13 +288,17 @@ def _differences(old, new, prefix="") -> list[str]:
     return [] if old == new else [f"{prefix[:-1]}: {old!r} there, {new!r} here"]
 
 
+def _record_differences(out: pathlib.Path, record: dict) -> list[str]:
+    old = read_json(out / RUN, "the run description")
+    return _differences({k: old.get(k) for k in _IDENTITY}, {k: record[k] for k in _IDENTITY})
+
+
 def _check_existing(out: pathlib.Path, record: dict, overwrite: bool) -> None:
     if overwrite:
         return
     hint = "pass --overwrite (overwrite=True) to replace it"
     if (out / RUN).exists():
-        old = read_json(out / RUN, "the run description")
-        diffs = _differences({k: old.get(k) for k in _IDENTITY}, {k: record[k] for k in _IDENTITY})
+        diffs = _record_differences(out, record)
         if diffs:
             shown = "; ".join(diffs[:3]) + ("; ..." if len(diffs) > 3 else "")
             raise ValueError(
@@ -314,6 +318,48 @@ def _checkpoint_size(model) -> int:
 def _write_history(out: pathlib.Path, history: dict, seconds: float) -> None:
     record = json_bytes(finite_json({**history, "seconds": seconds}), strict=True)
     write_atomic(out / HISTORY, lambda f: f.write(record))
+
+
+def _checked_run_args(model, config, seed, model_kwargs):
+    # `train_run`'s model family (a named variant resolved to its family and settings) and seed.
+    if model not in MODELS and model not in families():
+        raise ValueError(f"`model` must be one of {MODELS}, got {model!r}.")
+    if config is not None:
+        check_type("config", config, TrainConfig, "gcf.TrainConfig")
+    model, variant = _VARIANTS.get(model, (model, {}))
+    return model, as_seed("seed", seed), {**variant, **model_kwargs}
+
+
+def _planned_run(spec, model, config, seed, root, checkpoint_every, model_kwargs):
+    # The untrained model, its dataset and configuration, and the record `train_run` writes.
+    dataset = load_dataset(spec, root=root)
+    defaults = DEMO_MODEL if model == "gcf" else {}
+    config = training(model, seed=seed) if config is None else config
+    checkpoint_every = config.chunk if checkpoint_every is None else as_int("checkpoint_every", checkpoint_every)
+    model = family(model)(dataset.dim, key=jr.key(seed), **{**defaults, **model_kwargs})
+    return model, dataset, config, _run_record(spec, root, model, config, seed, checkpoint_every)
+
+
+def run_differences(
+    directory, spec: str, *, config: TrainConfig | None = None, seed=0, root: str | None = None,
+    model: str = "gcf", **model_kwargs,
+) -> list[str]:
+    """How the run in `directory` differs from the one `train_run` would train with these
+    arguments (its dataset, model, model configuration, training and seed; not how often
+    it checkpoints): one line per difference, empty when it is the same run. What
+    `train_run(..., overwrite=False)` refuses on, for a caller that reuses a matching run.
+
+    ```python
+    if not gcf.recipes.run_differences("runs/leaf2", "lasa:Leaf_2"):
+        model, dataset = gcf.recipes.load_run("runs/leaf2")
+    ```
+    """
+    out = pathlib.Path(directory)
+    if not (out / RUN).exists():
+        raise ValueError(f"`directory` {str(out)!r} holds no run ({RUN} is missing).")
+    model, seed, model_kwargs = _checked_run_args(model, config, seed, model_kwargs)
+    record = _planned_run(spec, model, config, seed, root, None, model_kwargs)[3]
+    return _record_differences(out, record)
 
 
 def train_run(
@@ -345,20 +391,9 @@ def train_run(
     model, dataset, history, seconds = gcf.recipes.train_run("lasa:Snake", "snake/")
     ```
     """
-    if model not in MODELS and model not in families():
-        raise ValueError(f"`model` must be one of {MODELS}, got {model!r}.")
-    model, variant = _VARIANTS.get(model, (model, {}))
-    model_kwargs = {**variant, **model_kwargs}
-    seed = as_seed("seed", seed)
-    if config is not None:
-        check_type("config", config, TrainConfig, "gcf.TrainConfig")
+    model, seed, model_kwargs = _checked_run_args(model, config, seed, model_kwargs)
     out = prepare_run_dir(out)
-    dataset = load_dataset(spec, root=root)
-    defaults = DEMO_MODEL if model == "gcf" else {}
-    config = training(model, seed=seed) if config is None else config
-    checkpoint_every = config.chunk if checkpoint_every is None else as_int("checkpoint_every", checkpoint_every)
-    model = family(model)(dataset.dim, key=jr.key(seed), **{**defaults, **model_kwargs})
-    record = _run_record(spec, root, model, config, seed, checkpoint_every)
+    model, dataset, config, record = _planned_run(spec, model, config, seed, root, checkpoint_every, model_kwargs)
     _check_existing(out, record, overwrite)
     prepare_run_dir(out, reserve=_checkpoint_size(model))
     return _train(model, dataset, config, out, record, resume=False)

@@ -51,3 +51,18 @@ def test_an_unwritable_run_directory_fails_before_training(tmp_path):
         with pytest.raises(ValueError, match="out"):
             recipes.train_run("damped_oscillator", out, ensemble=1, num_flows=1, features=4,
                               config=gcf.TrainConfig(epochs=10**6))
+
+
+def test_run_differences_names_what_changed(tmp_path):
+    out = tmp_path / "run"
+    tiny = dict(ensemble=1, num_flows=1, features=4)
+    config = gcf.TrainConfig(epochs=2, chunk=1, progress=False)
+    recipes.train_run("damped_oscillator", out, config=config, **tiny)
+    assert recipes.run_differences(out, "damped_oscillator", config=config, **tiny) == []
+    other = recipes.run_differences(out, "damped_oscillator", config=config, seed=1, latent="safe", **tiny)
+    assert any(line.startswith("seed:") for line in other)
+    assert any(line.startswith("model_config.latent:") for line in other)
+    with pytest.raises(ValueError, match="directory"):
+        recipes.run_differences(tmp_path, "damped_oscillator")
+    with pytest.raises(ValueError, match="model"):
+        recipes.run_differences(out, "damped_oscillator", model="nope")

@@ -75,6 +75,7 @@ def _track_jit(model, x0, steps, dt, load, drag, budget, stop, kp, kd):
     d = model.d
     decode = lambda z: jnp.mean(model.decode_normalised(z), axis=0)
     rate = model.config.latent_rate * dt
+    z0 = model.encode_mean_normalised(x0)
 
     def left(spent):
         # The fraction of the budget left after spending `spent`.
@@ -90,7 +91,6 @@ def _track_jit(model, x0, steps, dt, load, drag, budget, stop, kp, kd):
         # decoded displacement: decoding the latent state itself would move the reference
         # sideways whenever the budget rewrites the action, since the map reads the action
         # into positions. Only the flow's step moves it.
-        z0 = model.encode_mean_normalised(x0)
         s_start = z0[2 * d]
 
         def with_budget(z, spent):
@@ -118,7 +118,6 @@ def _track_jit(model, x0, steps, dt, load, drag, budget, stop, kp, kd):
             x_next = decode(z_next)
             return (z_next, x_next), x_next, z
 
-        z0 = model.encode_mean_normalised(x0)
         x_ref0 = decode(z0)
         r0 = (z0, x_ref0)
 

@@ -42,6 +42,7 @@ drivers=(
   "ablations.py networks"
   "interpretability.py"
   "safe_stop.py"
+  "scalability.py"
 )
 
 if [ "$dry" = 1 ]; then

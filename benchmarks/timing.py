@@ -1,9 +1,11 @@
 """Timing helper shared by the benchmark scripts."""
 
+import dataclasses
 import statistics
 import time
 
 import jax
+import numpy as np
 
 
 def timeit(f, *args, repeats: int) -> float:
@@ -16,3 +18,16 @@ def timeit(f, *args, repeats: int) -> float:
         jax.block_until_ready(f(*args))
         times.append(time.perf_counter() - start)
     return statistics.median(times)
+
+
+def epoch_seconds(model, dataset, config, *, chunk: int, repeats: int) -> tuple[float, float]:
+    """Seconds per epoch of `gcf.fit` with `config`, as it trains: the median wall time of a
+    compiled chunk of `chunk` epochs over `repeats` chunks after the first, and the first
+    chunk's time less one epoch (about the compilation). Returns `(epoch, compile)`."""
+    import gcf_jax as gcf
+
+    config = dataclasses.replace(config, epochs=chunk * (repeats + 1), chunk=chunk, progress=False)
+    _, history = gcf.fit(model, dataset, config)
+    times = np.diff(np.concatenate([[0.0], history["time"]]))
+    epoch = float(np.median(times[1:])) / chunk
+    return epoch, float(times[0] - chunk * epoch)

@@ -18,7 +18,6 @@ Then `epoch` again with the training of `gcf demo` at the same sizes (`demo_trai
 """
 
 import argparse
-import dataclasses
 import json
 import pathlib
 import platform
@@ -27,20 +26,10 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.random as jr
-import numpy as np
 
 import gcf_jax as gcf
 from gcf_jax.recipes import DEMO_MODEL, configuration
-from timing import timeit
-
-
-def epoch_seconds(model, dataset, config, *, chunk, repeats):
-    """Seconds per epoch of `gcf.fit`: the median wall time of a compiled chunk (the first
-    chunk, which compiles, excluded), over `chunk` epochs."""
-    config = dataclasses.replace(config, epochs=chunk * (repeats + 1), chunk=chunk, progress=False)
-    _, history = gcf.fit(model, dataset, config)
-    times = np.diff(history["time"])
-    return float(np.median(times)) / chunk
+from timing import epoch_seconds, timeit
 
 
 def measure(dataset, *, shared, repeats, chunk):
@@ -58,14 +47,14 @@ def measure(dataset, *, shared, repeats, chunk):
     return {
         "loss_s": timeit(loss_jit, params, repeats=repeats),
         "loss_and_grad_s": timeit(grad_jit, params, repeats=repeats),
-        "epoch_s": epoch_seconds(model, dataset, gcf.TrainConfig(), chunk=chunk, repeats=max(1, repeats // 2)),
+        "epoch_s": epoch_seconds(model, dataset, gcf.TrainConfig(), chunk=chunk, repeats=max(1, repeats // 2))[0],
     }
 
 
 def measure_demo(dataset, *, shared, repeats, chunk):
     model = gcf.GCF(2, key=jr.key(0), **{**DEMO_MODEL, "shared_features": shared})
     config = configuration("demo")
-    return {"epoch_s": epoch_seconds(model, dataset, config, chunk=chunk, repeats=max(1, repeats // 2))}
+    return {"epoch_s": epoch_seconds(model, dataset, config, chunk=chunk, repeats=max(1, repeats // 2))[0]}
 
 
 def main(argv=None):

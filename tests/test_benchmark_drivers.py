@@ -1,5 +1,5 @@
 """The experiment drivers of `benchmarks/` (`ablations.py`, `handwriting.py`, `quantum.py`,
-`gpu.sh`, `export_speed.py`, `interpretability.py`, `ef_official.py`, `safe_stop.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
+`gpu.sh`, `export_speed.py`, `interpretability.py`, `ef_official.py`, `safe_stop.py`, `scalability.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
 ordering sentences say whether the paper's ordering holds."""
 
 import dataclasses
@@ -122,7 +122,8 @@ def test_gpu_script_runs_every_experiment_driver():
     scripts = {line.split()[1] for line in commands}
     assert all((BENCH.parent / s).is_file() for s in scripts), scripts
     drivers = {
-        "spring_mesh", "quantum", "handwriting", "fit_and_reach", "baselines", "ablations", "interpretability", "safe_stop"
+        "spring_mesh", "quantum", "handwriting", "fit_and_reach", "baselines", "ablations", "interpretability", "safe_stop",
+        "scalability",
     }  # fmt: skip
     assert {pathlib.Path(s).stem for s in scripts} == drivers
     assert all(line.endswith("--out benchmarks/results") for line in commands)
@@ -248,3 +249,19 @@ def test_quick_safe_stop_run_writes_both_files(safe_stop, tmp_path):
     text = (tmp_path / "safe_stop.md").read_text()
     assert "| H_C | loaded |" in text and "| H_C proxy | unloaded |" in text
     assert "The paper's ordering" in text and ("holds." in text or "does not: " in text)
+
+
+def test_quick_scalability_run_times_both_sweeps(bench, tmp_path):
+    import scalability
+
+    rows = scalability.main(["--quick", "--out", str(tmp_path)])
+    assert set(rows) == {"maps K=1 n_f=8", "maps K=1 n_f=16", "dim d=2"}
+    for row in rows.values():
+        assert row["epoch_s"] > 0 and row["predict_s"] > 0 and row["field_s"] > 0
+    assert rows["maps K=1 n_f=16"]["features"] == 16 and rows["dim d=2"]["dataset"] == "coupled_system:2"
+    record = json.loads((tmp_path / "scalability.json").read_text())
+    assert record["settings"]["quick"] and set(record["results"]) == set(rows)
+    text = (tmp_path / "scalability.md").read_text()
+    assert "| 1 | 16 |" in text and "not the paper's system" in text
+    with pytest.raises(SystemExit):
+        scalability.main(["--quick", "--dims", "3", "--out", str(tmp_path)])

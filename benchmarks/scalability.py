@@ -109,10 +109,28 @@ def markdown(rows: dict, settings: dict) -> str:
             for r in dims
         ),
         "",
+        *growth(maps, dims),
         "The paper's timings are not given here, so no ordering is checked against them.",
         "",
     ]
     return "\n".join(text)
+
+
+def growth(maps: list, dims: list) -> list:
+    """One sentence on how the epoch grows along each sweep (from its smallest to its largest
+    size), where a sweep has two sizes or more."""
+    parts = []
+    for n_f in sorted({r["features"] for r in maps}):
+        rows = sorted((r for r in maps if r["features"] == n_f), key=lambda r: r["flows"])
+        if len(rows) > 1:
+            parts.append(
+                f"×{rows[-1]['epoch_s'] / rows[0]['epoch_s']:.1f} from K = {rows[0]['flows']} to "
+                f"{rows[-1]['flows']} at n_f = {n_f}"
+            )
+    if len(dims) > 1:
+        rows = sorted(dims, key=lambda r: r["d"])
+        parts.append(f"×{rows[-1]['epoch_s'] / rows[0]['epoch_s']:.2f} from d = {rows[0]['d']} to {rows[-1]['d']}")
+    return [f"The epoch grows {', '.join(parts)}.", ""] if parts else []
 
 
 def main(argv=None) -> dict:

@@ -169,12 +169,25 @@ def ordering(experiment: Experiment, rows: dict) -> str:
     return f"{experiment.paper} (paper): {verdict}."
 
 
+def command(name: str, experiment: Experiment, results: dict, settings: dict) -> str:
+    """The arguments of the run that measured `results`: those that differ from the defaults."""
+    quick = settings["quick"]
+    args = [name]
+    if list(results) != (["damped_oscillator"] if quick else list(experiment.datasets)):
+        args += ["--datasets", *results]
+    if settings["seeds"] != (1 if quick else 3):
+        args += ["--seeds", str(settings["seeds"])]
+    if settings["epochs"] is not None:
+        args += ["--epochs", str(settings["epochs"])]
+    return " ".join(args + (["--quick"] if quick else []))
+
+
 def markdown(name: str, experiment: Experiment, results: dict, settings: dict) -> str:
     cols = ["DTWD", "ratio"] + (["ratio, control"] if experiment.control else []) + (["latent DTWD"] if experiment.latent else [])
     lines = [
         f"# Ablation: {name}",
         "",
-        f"`python benchmarks/ablations.py {name}{' --quick' if settings['quick'] else ''}`: "
+        f"`python benchmarks/ablations.py {command(name, experiment, results, settings)}`: "
         f"{experiment.question} The demo's model and training with one change per variant; "
         f"mean ± std over {settings['seeds']} seed(s) (`gcf.fit_trials`); DTWD in data units, "
         "ratios from the 10 × 10 grid of `gcf evaluate` (starts at rest, s = s0).",

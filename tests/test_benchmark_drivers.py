@@ -61,6 +61,18 @@ def test_quick_ensemble_run_writes_both_files(ablations, tmp_path, capsys):
     assert record["results"]["damped_oscillator"]["N = 1"]["seeds"] == 1
     text = (tmp_path / "ablation_ensemble.md").read_text()
     assert "| damped_oscillator | N = 5 |" in text and "(paper):" in text
+    assert "`python benchmarks/ablations.py ensemble --quick`" in text
+
+
+def test_ablation_tables_name_the_run_that_measured_them(ablations):
+    experiment = ablations.EXPERIMENTS["ensemble"]
+    settings = {"seeds": 3, "epochs": None, "quick": False}
+    both = {"lasa:Leaf_2": {}, "lasa:Snake": {}}
+    assert ablations.command("ensemble", experiment, both, settings) == "ensemble"
+    one = {"lasa:Leaf_2": {}}
+    settings = {**settings, "seeds": 1, "epochs": 50}
+    expected = "ensemble --datasets lasa:Leaf_2 --seeds 1 --epochs 50"
+    assert ablations.command("ensemble", experiment, one, settings) == expected
 
 
 def test_handwriting_orders_methods_against_the_paper(handwriting):

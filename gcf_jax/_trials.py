@@ -53,10 +53,27 @@ def trial_mesh(trials: Integer, *, ensemble: Integer = 1, devices=None) -> Mesh:
     return Mesh(grid.reshape(along_trials, along_members), (TRIALS, MEMBERS))
 
 
-def _trials_chunk(state, static, batch, horizons, epochs, loss, optimizer, max_loss, shooting):
+def _filter_map(f, tree):
+    """`jax.lax.map` of `f` over the leading axis of `tree`'s array leaves, the other leaves
+    passed as they are (what `eqx.filter_vmap` does, one element after another)."""
+    arrays, rest = eqx.partition(tree, eqx.is_array)
+    out_rest = []
+
+    def body(a):
+        out_arrays, out_static = eqx.partition(f(eqx.combine(a, rest)), eqx.is_array)
+        out_rest.append(out_static)  # the same for every element: recorded while tracing
+        return out_arrays
+
+    out = jax.lax.map(body, arrays)
+    return eqx.combine(out, out_rest[0])
+
+
+def _trials_chunk(state, static, batch, horizons, epochs, loss, optimizer, max_loss, shooting, batched):
     # `fit`'s chunk, one per trial: array leaves carry the trial axis, the rest is shared.
     one = lambda st, sc, b: train_chunk(st, sc, b, horizons, epochs, loss, optimizer, max_loss, shooting)
-    return eqx.filter_vmap(one)(state, static, batch)
+    if batched:
+        return eqx.filter_vmap(one)(state, static, batch)
+    return _filter_map(lambda args: one(*args), (state, static, batch))
 
 
 _run_trials = eqx.filter_jit(_trials_chunk)
@@ -148,9 +165,11 @@ def fit_trials(
     loss=None,
     optimizer=None,
     mesh=None,
+    batched=None,
 ):  # unannotated: bad lists and meshes get our ValueError
     """Train `models[t]` on `datasets[t]` for every trial `t`, as `fit` does one by one,
-    in one compiled program: `fit`'s training step vmapped over the trials.
+    in one compiled program: `fit`'s training step vmapped over the trials (or mapped over
+    them one after another, `batched=False`).
 
     Trial `t` gets what `gcf.fit(models[t], datasets[t], replace(config, seed=seeds[t]))`
     gets (its dataset's normaliser, the family's loss, the optimiser, the skipped steps,
@@ -169,6 +188,12 @@ def fit_trials(
     - `mesh`: a `jax.sharding.Mesh` with axes `"trials"` (dividing `T`) and optionally
       `"members"` (`gcf.trial_mesh`): the trials are laid out over its devices, and a
       `gcf.GCF`'s ensemble over `"members"` where that divides it. `None`: one device.
+    - `batched`: `True` runs the trials as one vmapped batch (what a mesh lays out over its
+      devices); `False` runs them one after another inside the same compiled program
+      (`jax.lax.map`), each at `fit`'s speed. Default (`None`): batched on accelerators and
+      with a mesh, one after another on the CPU without one, where a vmapped trial of the
+      demo's Leaf_2 training took 3.9× as long per epoch as `fit` (the maps' nested vmaps
+      get a slow layout there).
 
     **Returns:** `(models, history)`: the `T` trained models, and `history` with `loss`,
     `skipped` and `lr` of shape `(T, epochs)`, `best_epoch` `(T,)`, and the wall-clock
@@ -203,6 +228,12 @@ def fit_trials(
     seeds = [as_seed(f"seeds[{t}]", s) for t, s in enumerate(seeds)]
     if mesh is not None:
         _check_mesh(mesh, trials)
+    if batched is None:
+        batched = mesh is not None or jax.default_backend() != "cpu"
+    elif not isinstance(batched, bool):
+        raise ValueError(f"`batched` must be True, False or None, got {batched!r}.")
+    if mesh is not None and not batched:
+        raise ValueError("`batched=False` runs the trials one after another on one device; a `mesh` needs `batched=True` (or None).")
 
     length = max(len(x) for dataset in datasets for x in dataset.states)
     prepared = [prepare(m, ds, config, loss, optimizer, length=length) for m, ds in zip(models, datasets)]
@@ -234,7 +265,7 @@ def fit_trials(
         while epoch < config.epochs:
             run = min(config.chunk, config.epochs - epoch)
             horizons = chunk_horizons(config, epoch, length)
-            state, out = _run_trials(state, static, batch, horizons, epochs, *extra)
+            state, out = _run_trials(state, static, batch, horizons, epochs, *extra, batched)
             values, ok, scale = _to_host(out)
             pieces["loss"].append(values[:, :run].astype(float))
             pieces["skipped"].append(~ok[:, :run])

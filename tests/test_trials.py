@@ -30,13 +30,15 @@ def separate_fits(models, datasets, config):
     ]
 
 
-def test_trials_equal_separate_fits():
+@pytest.mark.parametrize("batched", [True, False])
+def test_trials_equal_separate_fits(batched):
     # Drawn decoders use each trial's key; keep_best returns each trial's best parameters;
-    # 6 epochs in chunks of 4 run past the end in the last chunk.
+    # 6 epochs in chunks of 4 run past the end in the last chunk. Vmapped or mapped one
+    # after another, every trial is its own `fit`.
     datasets = [synthetic(num=2, T=20, seed=s)[0] for s in (0, 1)]
     models = [gcf.GCF(2, key=k, **TINY) for k in jr.split(jr.key(3), 2)]
     config = gcf.TrainConfig(epochs=6, chunk=4, lr=1e-2, decoders="drawn", keep_best=True, seed=5, progress=False)
-    trained, history = gcf.fit_trials(models, datasets, config)
+    trained, history = gcf.fit_trials(models, datasets, config, batched=batched)
     fits = separate_fits(models, datasets, config)
     assert history["loss"].shape == (2, 6) and history["epoch"] == [4, 6]
     for t, (model, fit_history) in enumerate(fits):
@@ -77,6 +79,8 @@ def test_trial_mesh_shapes():
         (dict(seeds=[1, -1]), "`seeds\\[1\\]`"),
         (dict(mesh="devices"), "`mesh` must be a jax.sharding.Mesh"),
         (dict(mesh=Mesh(np.asarray(jax.devices()[:1]), ("x",))), "axis 'trials'"),
+        (dict(batched="yes"), "`batched` must be True, False or None"),
+        (dict(batched=False, mesh=gcf.trial_mesh(2, devices=jax.devices()[:1])), "a `mesh` needs `batched=True`"),
     ],
 )
 def test_bad_arguments(change, match):

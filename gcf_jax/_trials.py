@@ -192,8 +192,9 @@ def fit_trials(
       devices); `False` runs them one after another inside the same compiled program
       (`jax.lax.map`), each at `fit`'s speed. Default (`None`): batched on accelerators and
       with a mesh, one after another on the CPU without one, where a vmapped trial of the
-      demo's Leaf_2 training took 3.9× as long per epoch as `fit` (the maps' nested vmaps
-      get a slow layout there).
+      demo's Leaf_2 training took 3.2× as long per epoch as `fit`, and three trials 8% longer
+      each than mapped (`benchmarks/trials_speed.py`; the maps' nested vmaps get a slow
+      layout there).
 
     **Returns:** `(models, history)`: the `T` trained models, and `history` with `loss`,
     `skipped` and `lr` of shape `(T, epochs)`, `best_epoch` `(T,)`, and the wall-clock

@@ -1,5 +1,5 @@
 """The experiment drivers of `benchmarks/` (`ablations.py`, `handwriting.py`, `quantum.py`,
-`gpu.sh`, `export_speed.py`, `interpretability.py`, `ef_official.py`, `safe_stop.py`, `scalability.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
+`gpu.sh`, `export_speed.py`, `interpretability.py`, `ef_official.py`, `safe_stop.py`, `scalability.py`, `trials_speed.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
 ordering sentences say whether the paper's ordering holds."""
 
 import dataclasses
@@ -277,3 +277,13 @@ def test_quick_scalability_run_times_both_sweeps(bench, tmp_path):
     assert "| 1 | 16 |" in text and "not the paper's system" in text
     with pytest.raises(SystemExit):
         scalability.main(["--quick", "--dims", "3", "--out", str(tmp_path)])
+
+
+def test_quick_trials_speed_run_times_every_way_of_running_trials(bench, tmp_path):
+    import trials_speed
+
+    rows = trials_speed.main(["--quick", "--out", str(tmp_path)])
+    assert set(rows) == {"fit", "batched 1", "mapped 1", "batched 2", "mapped 2"}
+    assert all(row["epoch_s"] > 0 for row in rows.values())
+    text = (tmp_path / "trials_speed.md").read_text()
+    assert "| `fit_trials`, mapped | 2 |" in text and "| `fit` | 1 |" in text

@@ -17,13 +17,14 @@ EXPERIMENT is one of
 
 Every variant is the demo's model and training (`gcf.recipes.DEMO_MODEL`,
 `configuration("demo")`) with its one change. The seeds of a variant are independent
-trainings run as one compiled program (`gcf.fit_trials`, model keys and training seeds
-`0 … S-1`). Scores are `gcf.evaluate`'s: DTWD (data units), the convergence ratio from its
-10 × 10 grid (starts at rest, s = s0) and, for `ensemble`, with control; `latent_weight` adds
-the latent DTWD, between the encoded demonstrations and the latent flow from their first
-states (normalised units). Writes `ablation_EXPERIMENT.{json,md}`: mean ± std over seeds of
-each variant on each dataset, our ordering of the variants, and the paper's where this
-project has it. `--quick`: tiny models, 4 epochs, one seed, the damped oscillator.
+trainings run as one compiled program (`gcf.fit_trials`, model keys and training seeds `0 …
+S-1`; on the CPU one after another, vmapped with `--batched`). Scores are `gcf.evaluate`'s:
+DTWD (data units), the convergence ratio from its 10 × 10 grid (starts at rest, s = s0) and,
+for `ensemble`, with control; `latent_weight` adds the latent DTWD, between the encoded
+demonstrations and the latent flow from their first states (normalised units). Writes
+`ablation_EXPERIMENT.{json,md}`: mean ± std over seeds of each variant on each dataset, our
+ordering of the variants, and the paper's where this project has it. `--quick`: tiny models,
+4 epochs, one seed, the damped oscillator.
 """
 
 import argparse
@@ -123,7 +124,7 @@ def latent_dtwd(model: gcf.GCF, dataset) -> float:
     return float(np.mean(scores))
 
 
-def measure(experiment: Experiment, variant: Variant, dataset, *, seeds: int, epochs, quick: bool) -> dict:
+def measure(experiment: Experiment, variant: Variant, dataset, *, seeds: int, epochs, quick: bool, batched=None) -> dict:
     base = QUICK_MODEL if quick else DEMO_MODEL
     fields = {**base, **variant.model}
     config = dataclasses.replace(configuration("demo", epochs=epochs), **variant.train)
@@ -132,7 +133,7 @@ def measure(experiment: Experiment, variant: Variant, dataset, *, seeds: int, ep
     config = dataclasses.replace(config, progress=not quick)
     models = [gcf.make_model("gcf", dataset.dim, key=jr.key(s), **fields) for s in range(seeds)]
     t0 = time.perf_counter()
-    trained, history = gcf.fit_trials(models, [dataset] * seeds, config, seeds=list(range(seeds)))
+    trained, history = gcf.fit_trials(models, [dataset] * seeds, config, seeds=list(range(seeds)), batched=batched)
     seconds = time.perf_counter() - t0
     grid = 3 if quick else 10
     control = experiment.control
@@ -179,6 +180,8 @@ def command(name: str, experiment: Experiment, results: dict, settings: dict) ->
         args += ["--seeds", str(settings["seeds"])]
     if settings["epochs"] is not None:
         args += ["--epochs", str(settings["epochs"])]
+    if settings.get("batched"):
+        args.append("--batched")
     return " ".join(args + (["--quick"] if quick else []))
 
 
@@ -220,6 +223,7 @@ def main(argv=None):
     parser.add_argument("--seeds", type=int, default=None, help="seeds per variant (default 3; --quick: 1)")
     parser.add_argument("--epochs", type=int, default=None, help="default: the demo's")
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
+    parser.add_argument("--batched", action="store_true", help="vmap the seeds (gcf.fit_trials(batched=True)) also on the CPU")
     parser.add_argument("--quick", action="store_true", help="tiny sizes on the damped oscillator, for the tests")
     args = parser.parse_args(argv)
     experiment = EXPERIMENTS[args.experiment]
@@ -229,6 +233,8 @@ def main(argv=None):
     specs = args.datasets or (["damped_oscillator"] if args.quick else list(experiment.datasets))
     name = f"ablation_{args.experiment}"
     settings = {"experiment": args.experiment, "seeds": seeds, "epochs": args.epochs, "quick": args.quick}
+    if args.batched:
+        settings["batched"] = True
     results = {}
     for spec in specs:
         quick_data = args.quick and spec == "damped_oscillator"
@@ -236,7 +242,10 @@ def main(argv=None):
         results[spec] = {}
         for variant in experiment.variants:
             try:
-                row = measure(experiment, variant, dataset, seeds=seeds, epochs=args.epochs, quick=args.quick)
+                row = measure(
+                    experiment, variant, dataset, seeds=seeds, epochs=args.epochs, quick=args.quick,
+                    batched=True if args.batched else None,
+                )
             except ValueError as err:  # recorded; the next variant runs
                 row = {"variant": variant.label, "failed": f"{type(err).__name__}: {err}"}
             results[spec][variant.label] = row

@@ -73,6 +73,7 @@ def test_ablation_tables_name_the_run_that_measured_them(ablations):
     settings = {**settings, "seeds": 1, "epochs": 50}
     expected = "ensemble --datasets lasa:Leaf_2 --seeds 1 --epochs 50"
     assert ablations.command("ensemble", experiment, one, settings) == expected
+    assert ablations.command("ensemble", experiment, one, {**settings, "batched": True}) == expected + " --batched"
 
 
 def test_handwriting_orders_methods_against_the_paper(handwriting):

@@ -170,13 +170,19 @@ def ordering(experiment: Experiment, rows: dict) -> str:
     return f"{experiment.paper} (paper): {verdict}."
 
 
+def defaults(experiment: Experiment, quick: bool) -> tuple[list, int]:
+    """The datasets and the seeds per variant of a run without `--datasets` and `--seeds`."""
+    return (["damped_oscillator"] if quick else list(experiment.datasets)), (1 if quick else 3)
+
+
 def command(name: str, experiment: Experiment, results: dict, settings: dict) -> str:
     """The arguments of the run that measured `results`: those that differ from the defaults."""
     quick = settings["quick"]
+    specs, seeds = defaults(experiment, quick)
     args = [name]
-    if list(results) != (["damped_oscillator"] if quick else list(experiment.datasets)):
+    if list(results) != specs:
         args += ["--datasets", *results]
-    if settings["seeds"] != (1 if quick else 3):
+    if settings["seeds"] != seeds:
         args += ["--seeds", str(settings["seeds"])]
     if settings["epochs"] is not None:
         args += ["--epochs", str(settings["epochs"])]
@@ -227,10 +233,11 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="tiny sizes on the damped oscillator, for the tests")
     args = parser.parse_args(argv)
     experiment = EXPERIMENTS[args.experiment]
-    seeds = args.seeds or (1 if args.quick else 3)
+    default_specs, default_seeds = defaults(experiment, args.quick)
+    seeds = args.seeds or default_seeds
     if seeds < 1:
         parser.error(f"--seeds must be >= 1, got {seeds}")
-    specs = args.datasets or (["damped_oscillator"] if args.quick else list(experiment.datasets))
+    specs = args.datasets or default_specs
     name = f"ablation_{args.experiment}"
     settings = {"experiment": args.experiment, "seeds": seeds, "epochs": args.epochs, "quick": args.quick}
     if args.batched:

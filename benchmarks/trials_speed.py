@@ -12,13 +12,11 @@ two trials (for the tests).
 """
 
 import argparse
-import dataclasses
 import pathlib
 import platform
 
 import jax
 import jax.random as jr
-import numpy as np
 
 import gcf_jax as gcf
 from gcf_jax.recipes import DEMO_MODEL, configuration
@@ -27,13 +25,6 @@ from _results import write_results
 from timing import epoch_seconds
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-
-
-def trials_epoch_seconds(model, dataset, config, *, trials: int, batched: bool, chunk: int, repeats: int) -> float:
-    """Seconds per epoch and per trial of `fit_trials` (median chunk after the first)."""
-    config = dataclasses.replace(config, epochs=chunk * (repeats + 1), chunk=chunk, progress=False)
-    _, history = gcf.fit_trials([model] * trials, [dataset] * trials, config, batched=batched)
-    return float(np.median(np.diff(history["time"]))) / chunk / trials
 
 
 def markdown(rows: dict, settings: dict) -> str:
@@ -79,7 +70,7 @@ def main(argv=None) -> dict:
     for count in sorted({1, trials}):
         for batched in (True, False):
             run = f"`fit_trials`, {'vmapped' if batched else 'mapped'}"
-            seconds = trials_epoch_seconds(model, dataset, config, trials=count, batched=batched, chunk=chunk, repeats=repeats)
+            seconds = epoch_seconds(model, dataset, config, chunk=chunk, repeats=repeats, trials=count, batched=batched)[0]
             rows[f"{'batched' if batched else 'mapped'} {count}"] = {"run": run, "trials": count, "epoch_s": seconds}
     for row in rows.values():
         print(f"{row['run']:28s} trials {row['trials']}   {row['epoch_s']:.3f} s per epoch and trial", flush=True)

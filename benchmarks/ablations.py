@@ -23,8 +23,10 @@ DTWD (data units), the convergence ratio from its 10 × 10 grid (starts at rest,
 for `ensemble`, with control; `latent_weight` adds the latent DTWD, between the encoded
 demonstrations and the latent flow from their first states (normalised units). Writes
 `ablation_EXPERIMENT.{json,md}`: mean ± std over seeds of each variant on each dataset, our
-ordering of the variants, and the paper's where this project has it. `--quick`: tiny models,
-4 epochs, one seed, the damped oscillator.
+ordering of the variants, and the paper's where this project has it. Rows of other datasets
+measured before into the same `--out` with the same settings are kept, so that an ablation
+can be run one dataset at a time. `--quick`: tiny models, 4 epochs, one seed, the damped
+oscillator.
 """
 
 import argparse
@@ -42,7 +44,7 @@ import numpy as np
 import gcf_jax as gcf
 from gcf_jax.recipes import DEMO_MODEL, configuration, load_dataset
 
-from _results import write_results
+from _results import earlier_rows, write_results
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 QUICK_MODEL = dict(ensemble=2, num_flows=2, features=8)
@@ -242,7 +244,8 @@ def main(argv=None):
     settings = {"experiment": args.experiment, "seeds": seeds, "epochs": args.epochs, "quick": args.quick}
     if args.batched:
         settings["batched"] = True
-    results = {}
+    # Datasets measured before with the same settings keep their rows; these are redone.
+    results = {k: v for k, v in earlier_rows(args.out, name, settings).items() if k not in specs}
     for spec in specs:
         quick_data = args.quick and spec == "damped_oscillator"
         dataset = gcf.data.damped_oscillator(num_trajectories=2, duration=2.0, dt=0.1) if quick_data else load_dataset(spec)

@@ -52,7 +52,15 @@ def test_ordering_says_whether_the_papers_holds(ablations):
 
 
 def test_quick_ensemble_run_writes_both_files(ablations, tmp_path, capsys):
+    # A row measured before with the same settings is kept; one of other settings is not.
+    earlier = {"variant": "N = 5", "epochs": 4, "seeds": 1, "units": "mm", "train_seconds": 1.0}
+    for key in ("dtwd_mean", "convergence_ratio", "convergence_ratio_control"):
+        earlier.update({key: 0.5, f"{key}_std": 0.0})
+    settings = {"experiment": "ensemble", "seeds": 1, "epochs": None, "quick": True}
+    record = {"settings": settings, "results": {"lasa:Leaf_2": {"N = 5": earlier}}}
+    (tmp_path / "ablation_ensemble.json").write_text(json.dumps(record))
     results = ablations.main(["ensemble", "--quick", "--out", str(tmp_path)])
+    assert results["lasa:Leaf_2"] == {"N = 5": earlier}
     rows = results["damped_oscillator"]
     assert set(rows) == {"N = 5", "N = 1"}
     for row in rows.values():
@@ -61,7 +69,11 @@ def test_quick_ensemble_run_writes_both_files(ablations, tmp_path, capsys):
     assert record["results"]["damped_oscillator"]["N = 1"]["seeds"] == 1
     text = (tmp_path / "ablation_ensemble.md").read_text()
     assert "| damped_oscillator | N = 5 |" in text and "(paper):" in text
-    assert "`python benchmarks/ablations.py ensemble --quick`" in text
+    assert "| lasa:Leaf_2 | N = 5 |" in text
+    assert "`python benchmarks/ablations.py ensemble --datasets lasa:Leaf_2 damped_oscillator --quick`" in text
+    record["settings"]["seeds"] = 2
+    (tmp_path / "ablation_ensemble.json").write_text(json.dumps(record))
+    assert ablations.earlier_rows(tmp_path, "ablation_ensemble", settings) == {}
 
 
 def test_ablation_tables_name_the_run_that_measured_them(ablations):

@@ -1,7 +1,7 @@
 """Fit and reach: one configuration that reproduces the demonstrations and returns to them.
 
     python benchmarks/fit_and_reach.py [--datasets lasa:Leaf_2 lasa:Snake ...] [--epochs N]
-        [--digilets DIR] [--out benchmarks/results] [--quick]
+        [--seeds S] [--digilets DIR] [--out benchmarks/results] [--quick]
 
 For each dataset, with the defaults of `gcf train` (`gcf_jax.recipes`: `DEMO_MODEL` and
 `configuration("demo")`, untouched across datasets), trains a five-member ensemble and,
@@ -15,6 +15,11 @@ separately, a one-member model, and reports:
   demo figure's 60 × 60 grid (`gcf.evaluate.uncertainty_map`);
 - the training time.
 
+With `--seeds S` every model is trained with seeds `0 … S-1` (model keys and training seeds)
+and each figure is the mean over seeds, with its standard deviation beside it: one training
+at the demo's learning rate follows its rounding, so a target a few per cent from one run's
+figure needs several seeds to be judged.
+
 Writes `fit_and_reach.json` and `fit_and_reach.md` to `--out`, with the official
 Euclideanizing-Flows code's figures on the same demonstrations beside ours.
 DigiLeTs symbols need the dataset (`--digilets DIR` or `GCF_DIGILETS_DIR`); they are skipped,
@@ -23,9 +28,12 @@ with a note, when it is absent.
 
 import argparse
 import dataclasses
+import numbers
 import pathlib
 import tempfile
 import time
+
+import numpy as np
 
 import gcf_jax as gcf
 from gcf_jax.recipes import DEMO_MODEL, configuration, train_run
@@ -46,10 +54,11 @@ EF = {
 DATASETS = ["lasa:Leaf_2", "lasa:Snake", "lasa:Spoon", "lasa:GShape", "digilets:l", "digilets:e"]
 
 
-def measure(spec, run_dir, *, config, ensemble, root):
+def measure(spec, run_dir, *, config, ensemble, root, seed=0):
     t0 = time.perf_counter()
     model, dataset, history, seconds = train_run(
-        spec, run_dir, config=config, root=root, **{**DEMO_MODEL, "ensemble": ensemble}
+        spec, run_dir, config=dataclasses.replace(config, seed=seed), seed=seed, root=root,
+        **{**DEMO_MODEL, "ensemble": ensemble},
     )
     result = gcf.evaluate.evaluate(model, dataset)
     row = {
@@ -74,15 +83,48 @@ def measure(spec, run_dir, *, config, ensemble, root):
     return row
 
 
-def markdown(results, config) -> str:
+def over_seeds(rows: list) -> dict:
+    """One row from the same measurement with several seeds: a number that differs between
+    them by its mean, with `KEY_std` (over seeds) beside it; a nested dict likewise; a value
+    that all seeds share as it is; anything else as the list of the seeds' values. With more
+    than one seed, `per_seed` keeps the rows."""
+    if len(rows) == 1:
+        return rows[0]
+    out = {}
+    for key, first in rows[0].items():
+        values = [r.get(key) for r in rows]
+        if isinstance(first, dict):
+            out[key] = {k: v for k, v in over_seeds(values).items() if k != "per_seed"}
+        elif all(v == first for v in values):
+            out[key] = first
+        elif all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in values):
+            out[key], out[f"{key}_std"] = float(np.mean(values)), float(np.std(values))
+        else:
+            out[key] = values
+    out["per_seed"] = rows
+    return out
+
+
+def _pm(row, key, digits) -> str:
+    # The value, and its spread over seeds where the row has one.
+    spread = row.get(f"{key}_std")
+    return f"{row[key]:.{digits}f}" + ("" if spread is None else f" ± {spread:.{digits}f}")
+
+
+def markdown(results, config, seeds: int = 1) -> str:
+    over = (
+        f" Each figure is the mean over seeds 0–{seeds - 1} ± its standard deviation over them "
+        "(DTWD: of the mean over the demonstrations)."
+        if seeds > 1 else " DTWD: mean ± std over the demonstrations."
+    )
     lines = [
         "# Fit and reach",
         "",
-        "`python benchmarks/fit_and_reach.py`: the `gcf train` defaults on every dataset "
-        f"({config.epochs} epochs, N = 5 and a separately trained N = 1). Convergence ratios "
-        "from the 10 × 10 grid of `gcf evaluate` (starts at rest, s = s0), without and with the "
-        "uncertainty-aware control. EF: the official Euclideanizing-Flows code on the same "
-        "demonstrations.",
+        f"`python benchmarks/fit_and_reach.py{'' if seeds == 1 else f' --seeds {seeds}'}`: the "
+        f"`gcf train` defaults on every dataset ({config.epochs} epochs, N = 5 and a separately "
+        "trained N = 1). Convergence ratios from the 10 × 10 grid of `gcf evaluate` (starts at "
+        "rest, s = s0), without and with the uncertainty-aware control. EF: the official "
+        "Euclideanizing-Flows code on the same demonstrations." + over,
         "",
         "| dataset | DTWD | ratio | ratio, control | N = 1: ratio, control | control's gain | "
         "ensemble's gain | σ_x rank corr. | σ_z along rollouts: off / on data (floor) | "
@@ -101,10 +143,11 @@ def markdown(results, config) -> str:
         u_text = f"{u['off_data_median']:.3g} / {u['on_data_median']:.3g} ({u['sigma_floor']:.3g})" if u else "—"
         if u and "distance_spearman" in u:  # rows measured before it was recorded have none
             u_text += f", ρ {u['distance_spearman']:.2f}"
+        dtwd = _pm(e, "dtwd_mean", 1) if seeds > 1 else f"{e['dtwd_mean']:.1f} ± {e['dtwd_std']:.1f}"
         lines.append(
-            f"| {spec} | {e['dtwd_mean']:.1f} ± {e['dtwd_std']:.1f} {e['units']} | "
-            f"{e['convergence_ratio']:.3f} | {e['convergence_ratio_control']:.3f} | "
-            f"{o['convergence_ratio']:.3f}, {o['convergence_ratio_control']:.3f} | "
+            f"| {spec} | {dtwd} {e['units']} | "
+            f"{_pm(e, 'convergence_ratio', 3)} | {_pm(e, 'convergence_ratio_control', 3)} | "
+            f"{_pm(o, 'convergence_ratio', 3)}, {_pm(o, 'convergence_ratio_control', 3)} | "
             f"{e['convergence_ratio_control'] - e['convergence_ratio']:+.3f} | "
             f"{e['convergence_ratio_control'] - o['convergence_ratio_control']:+.3f} | "
             f"{'—' if rho is None else f'{rho:.2f}'} | {u_text} | {e['train_seconds']:.0f} | {ef_text} |"
@@ -116,11 +159,15 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--datasets", nargs="+", default=DATASETS, help="dataset specs")
     parser.add_argument("--epochs", type=int, default=None, help="default: the demo's")
+    parser.add_argument("--seeds", type=int, default=1, help="seeds per model: figures are means over them (default 1)")
     parser.add_argument("--digilets", default=DIGILETS)
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     parser.add_argument("--runs", default=None, help="where to keep the trained runs (default: a temporary folder)")
     parser.add_argument("--quick", action="store_true", help="a few epochs on one dataset, for the tests")
     args = parser.parse_args(argv)
+    if args.seeds < 1:
+        parser.error(f"--seeds must be >= 1, got {args.seeds}")
+    seeds = args.seeds
 
     config = configuration("demo", epochs=args.epochs)
     datasets = args.datasets
@@ -130,7 +177,7 @@ def main(argv=None):
     config = dataclasses.replace(config, progress=not args.quick)
     runs = pathlib.Path(args.runs or tempfile.mkdtemp(prefix="fit_and_reach_"))
     # Datasets measured before with the same settings keep their rows; these are redone.
-    settings = run_settings(config)
+    settings = run_settings(config, seeds)
     results = {k: v for k, v in earlier_rows(args.out, "fit_and_reach", settings).items() if k not in datasets}
     for spec in datasets:
         root, why = digilets_root(spec, args.digilets)
@@ -139,15 +186,22 @@ def main(argv=None):
             print(f"{spec}: skipped, {why}", flush=True)
             continue
         name = spec.replace(":", "_")
+        seed_dir = lambda s: name if seeds == 1 else f"{name}_seed{s}"
         try:
             rows = {
-                "ensemble": measure(spec, runs / name, config=config, ensemble=DEMO_MODEL["ensemble"], root=root),
-                "single": measure(spec, runs / f"{name}_single", config=config, ensemble=1, root=root),
-            }
+                "ensemble": over_seeds([
+                    measure(spec, runs / seed_dir(s), config=config, ensemble=DEMO_MODEL["ensemble"], root=root, seed=s)
+                    for s in range(seeds)
+                ]),
+                "single": over_seeds([
+                    measure(spec, runs / f"{seed_dir(s)}_single", config=config, ensemble=1, root=root, seed=s)
+                    for s in range(seeds)
+                ]),
+            }  # fmt: skip
         except ValueError as err:  # recorded, and the next dataset runs
             results[spec] = {"skipped": f"{type(err).__name__}: {err}"}
             print(f"{spec}: failed: {err}", flush=True)
-            write(args.out, results, config)
+            write(args.out, results, config, seeds)
             continue
         results[spec] = rows
         e, o = rows["ensemble"], rows["single"]
@@ -159,23 +213,28 @@ def main(argv=None):
             f"trained in {e['train_seconds']:.0f} s",
             flush=True,
         )
-        write(args.out, results, config)  # after every dataset: a long run keeps what it measured
-    return write(args.out, results, config, say=True)
+        write(args.out, results, config, seeds)  # after every dataset: a long run keeps what it measured
+    return write(args.out, results, config, seeds, say=True)
 
 
-def run_settings(config) -> dict:
-    """What the rows were measured with: the training configuration and the model."""
-    return {
+def run_settings(config, seeds: int = 1) -> dict:
+    """What the rows were measured with: the training configuration, the model and, when
+    more than one, the number of seeds."""
+    settings = {
         "config": dataclasses.asdict(config),
         "model": dict(DEMO_MODEL),
         "ef_reference": {k: {"dtwd": v[0], "convergence_ratio": v[1]} for k, v in EF.items()},
     }
+    if seeds > 1:  # one-seed records keep the settings they were written with
+        settings["seeds"] = seeds
+    return settings
 
 
-def write(out, results, config, *, say=False):
+def write(out, results, config, seeds=1, *, say=False):
     order = lambda k: DATASETS.index(k) if k in DATASETS else len(DATASETS)
     ordered = {k: results[k] for k in sorted(results, key=order)}
-    return write_results(out, "fit_and_reach", run_settings(config), ordered, markdown(ordered, config), say=say)
+    text = markdown(ordered, config, seeds)
+    return write_results(out, "fit_and_reach", run_settings(config, seeds), ordered, text, say=say)
 
 
 if __name__ == "__main__":

@@ -31,7 +31,7 @@ drivers=(
   "spring_mesh.py"
   "quantum.py"
   "handwriting.py"
-  "fit_and_reach.py"
+  "fit_and_reach.py --seeds 3"
   "baselines.py --dataset lasa:Leaf_2"
   "baselines.py --dataset lasa:Snake"
   "baselines.py --dataset digilets:l"

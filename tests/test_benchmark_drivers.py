@@ -300,3 +300,35 @@ def test_quick_trials_speed_run_times_every_way_of_running_trials(bench, tmp_pat
     assert all(row["epoch_s"] > 0 for row in rows.values())
     text = (tmp_path / "trials_speed.md").read_text()
     assert "| `fit_trials`, mapped | 2 |" in text and "| `fit` | 1 |" in text
+
+
+def test_fit_and_reach_gives_means_and_spreads_over_seeds(bench):
+    import fit_and_reach
+    from gcf_jax.recipes import configuration
+
+    def row(dtwd, ratio, rho):
+        return {
+            "ensemble": 5, "units": "mm", "dtwd_mean": dtwd, "dtwd_std": 30.0, "convergence_ratio": ratio,
+            "convergence_ratio_control": ratio, "grid_rollouts_finite": True, "train_seconds": 100.0,
+            "rollout_uncertainty": {"on_data_median": 0.1, "off_data_median": 0.2, "sigma_floor": 9.0,
+                                    "distance_spearman": rho},
+        }  # fmt: skip
+
+    one = row(200.0, 0.9, 0.1)
+    assert fit_and_reach.over_seeds([one]) is one
+    both = fit_and_reach.over_seeds([one, row(210.0, 0.8, 0.3)])
+    assert both["dtwd_mean"] == 205.0 and both["dtwd_mean_std"] == 5.0
+    assert np.isclose(both["convergence_ratio"], 0.85) and np.isclose(both["convergence_ratio_std"], 0.05)
+    # Shared values stay as they are; nested measurements are averaged too.
+    assert both["units"] == "mm" and both["ensemble"] == 5 and "train_seconds_std" not in both
+    assert np.isclose(both["rollout_uncertainty"]["distance_spearman"], 0.2)
+    assert [r["dtwd_mean"] for r in both["per_seed"]] == [200.0, 210.0]
+    config = configuration("demo")
+    text = fit_and_reach.markdown({"lasa:Leaf_2": {"ensemble": both, "single": both}}, config, seeds=2)
+    assert "`python benchmarks/fit_and_reach.py --seeds 2`" in text and "mean over seeds 0–1" in text
+    assert "| lasa:Leaf_2 | 205.0 ± 5.0 mm | 0.850 ± 0.050 |" in text
+    text = fit_and_reach.markdown({"lasa:Leaf_2": {"ensemble": one, "single": one}}, config)
+    assert "| lasa:Leaf_2 | 200.0 ± 30.0 mm | 0.900 | 0.900 |" in text and "--seeds" not in text
+    assert "seeds" not in fit_and_reach.run_settings(config) and fit_and_reach.run_settings(config, 3)["seeds"] == 3
+    with pytest.raises(SystemExit):
+        fit_and_reach.main(["--seeds", "0"])

@@ -1,12 +1,52 @@
-"""Shared fixtures: PRNG keys, a float64 switch for one test, the synthetic demonstrations."""
+"""Shared fixtures: PRNG keys, a float64 switch for one test, the synthetic demonstrations;
+one persistent compilation cache for the whole session."""
 
 import gc
+import os
+import shutil
+import tempfile
 
 import jax
 import jax.random as jr
 import pytest
 
 from helpers import synthetic
+
+
+_CACHE = "JAX_COMPILATION_CACHE_DIR"
+_created_cache = None
+
+
+def pytest_configure(config):
+    """Give the session (its xdist workers and the `gcf` subprocesses of the tests included)
+    one fresh persistent compilation cache.
+
+    Many tests compile the same programs: the drivers' quick runs train the same tiny models,
+    and every module ends by clearing JAX's in-memory caches (below). Read back from disk,
+    such a program costs milliseconds instead of seconds of XLA compilation. The cache starts
+    empty, so a run never sees programs of another run; a cache the user configured is kept.
+    """
+    global _created_cache
+    if not os.environ.get(_CACHE):
+        _created_cache = tempfile.mkdtemp(prefix="gcf-jax-test-cache-")
+        # Set in the environment, so xdist's workers and the tests' subprocesses inherit it.
+        os.environ[_CACHE] = _created_cache
+        os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+        os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
+    jax.config.update("jax_compilation_cache_dir", os.environ[_CACHE])
+    jax.config.update(
+        "jax_persistent_cache_min_compile_time_secs",
+        float(os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", 1.0)),
+    )
+    jax.config.update(
+        "jax_persistent_cache_min_entry_size_bytes",
+        int(os.environ.get("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", 0)),
+    )
+
+
+def pytest_unconfigure(config):
+    if _created_cache is not None:
+        shutil.rmtree(_created_cache, ignore_errors=True)
 
 
 @pytest.fixture(autouse=True, scope="module")

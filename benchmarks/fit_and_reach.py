@@ -117,11 +117,15 @@ def markdown(results, config, seeds: int = 1) -> str:
         "(DTWD: of the mean over the demonstrations)."
         if seeds > 1 else " DTWD: mean ± std over the demonstrations."
     )
+    # The command that measured these rows: a run of some datasets names them.
+    args = "" if seeds == 1 else f" --seeds {seeds}"
+    if set(results) != set(DATASETS):
+        args += " --datasets " + " ".join(results)
     lines = [
         "# Fit and reach",
         "",
-        f"`python benchmarks/fit_and_reach.py{'' if seeds == 1 else f' --seeds {seeds}'}`: the "
-        f"`gcf train` defaults on every dataset ({config.epochs} epochs, N = 5 and a separately "
+        f"`python benchmarks/fit_and_reach.py{args}`: the "
+        f"`gcf train` defaults on each dataset ({config.epochs} epochs, N = 5 and a separately "
         "trained N = 1). Convergence ratios from the 10 × 10 grid of `gcf evaluate` (starts at "
         "rest, s = s0), without and with the uncertainty-aware control. EF: the official "
         "Euclideanizing-Flows code on the same demonstrations." + over,

@@ -325,10 +325,14 @@ def test_fit_and_reach_gives_means_and_spreads_over_seeds(bench):
     assert [r["dtwd_mean"] for r in both["per_seed"]] == [200.0, 210.0]
     config = configuration("demo")
     text = fit_and_reach.markdown({"lasa:Leaf_2": {"ensemble": both, "single": both}}, config, seeds=2)
-    assert "`python benchmarks/fit_and_reach.py --seeds 2`" in text and "mean over seeds 0–1" in text
+    assert "`python benchmarks/fit_and_reach.py --seeds 2 --datasets lasa:Leaf_2`" in text
+    assert "mean over seeds 0–1" in text
     assert "| lasa:Leaf_2 | 205.0 ± 5.0 mm | 0.850 ± 0.050 |" in text
     text = fit_and_reach.markdown({"lasa:Leaf_2": {"ensemble": one, "single": one}}, config)
     assert "| lasa:Leaf_2 | 200.0 ± 30.0 mm | 0.900 | 0.900 |" in text and "--seeds" not in text
+    # A run of every dataset is the bare command.
+    text = fit_and_reach.markdown({spec: {"ensemble": one, "single": one} for spec in fit_and_reach.DATASETS}, config)
+    assert "`python benchmarks/fit_and_reach.py`:" in text
     assert "seeds" not in fit_and_reach.run_settings(config) and fit_and_reach.run_settings(config, 3)["seeds"] == 3
     with pytest.raises(SystemExit):
         fit_and_reach.main(["--seeds", "0"])

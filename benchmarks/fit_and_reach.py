@@ -111,6 +111,11 @@ def _pm(row, key, digits) -> str:
     return f"{row[key]:.{digits}f}" + ("" if spread is None else f" ± {spread:.{digits}f}")
 
 
+def _dtwd(row, seeds: int) -> str:
+    # Over seeds, the spread of the mean over seeds; one seed, the spread over demonstrations.
+    return _pm(row, "dtwd_mean", 1) if seeds > 1 else f"{row['dtwd_mean']:.1f} ± {row['dtwd_std']:.1f}"
+
+
 def markdown(results, config, seeds: int = 1) -> str:
     over = (
         f" Each figure is the mean over seeds 0–{seeds - 1} ± its standard deviation over them "
@@ -147,9 +152,8 @@ def markdown(results, config, seeds: int = 1) -> str:
         u_text = f"{u['off_data_median']:.3g} / {u['on_data_median']:.3g} ({u['sigma_floor']:.3g})" if u else "—"
         if u and "distance_spearman" in u:  # rows measured before it was recorded have none
             u_text += f", ρ {u['distance_spearman']:.2f}"
-        dtwd = _pm(e, "dtwd_mean", 1) if seeds > 1 else f"{e['dtwd_mean']:.1f} ± {e['dtwd_std']:.1f}"
         lines.append(
-            f"| {spec} | {dtwd} {e['units']} | "
+            f"| {spec} | {_dtwd(e, seeds)} {e['units']} | "
             f"{_pm(e, 'convergence_ratio', 3)} | {_pm(e, 'convergence_ratio_control', 3)} | "
             f"{_pm(o, 'convergence_ratio', 3)}, {_pm(o, 'convergence_ratio_control', 3)} | "
             f"{e['convergence_ratio_control'] - e['convergence_ratio']:+.3f} | "
@@ -210,7 +214,7 @@ def main(argv=None):
         results[spec] = rows
         e, o = rows["ensemble"], rows["single"]
         print(
-            f"{spec}: DTWD {e['dtwd_mean']:.1f} ± {e['dtwd_std']:.1f} {e['units']}, ratio "
+            f"{spec}: DTWD {_dtwd(e, seeds)} {e['units']}, ratio "
             f"{e['convergence_ratio']:.3f} / {e['convergence_ratio_control']:.3f} with control "
             f"(one member {o['convergence_ratio']:.3f} / {o['convergence_ratio_control']:.3f}), "
             f"σ_x rank corr. {e.get('sigma_x_spearman', float('nan')):.2f}, "

@@ -195,16 +195,14 @@ def main(argv=None):
             continue
         name = spec.replace(":", "_")
         seed_dir = lambda s: name if seeds == 1 else f"{name}_seed{s}"
+        models = {"ensemble": (DEMO_MODEL["ensemble"], ""), "single": (1, "_single")}
         try:
             rows = {
-                "ensemble": over_seeds([
-                    measure(spec, runs / seed_dir(s), config=config, ensemble=DEMO_MODEL["ensemble"], root=root, seed=s)
+                kind: over_seeds([
+                    measure(spec, runs / f"{seed_dir(s)}{suffix}", config=config, ensemble=n, root=root, seed=s)
                     for s in range(seeds)
-                ]),
-                "single": over_seeds([
-                    measure(spec, runs / f"{seed_dir(s)}_single", config=config, ensemble=1, root=root, seed=s)
-                    for s in range(seeds)
-                ]),
+                ])
+                for kind, (n, suffix) in models.items()
             }  # fmt: skip
         except ValueError as err:  # recorded, and the next dataset runs
             results[spec] = {"skipped": f"{type(err).__name__}: {err}"}

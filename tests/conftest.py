@@ -13,7 +13,6 @@ import pytest
 from helpers import synthetic
 
 
-_CACHE = "JAX_COMPILATION_CACHE_DIR"
 _created_cache = None
 
 
@@ -27,21 +26,18 @@ def pytest_configure(config):
     empty, so a run never sees programs of another run; a cache the user configured is kept.
     """
     global _created_cache
-    if not os.environ.get(_CACHE):
-        _created_cache = tempfile.mkdtemp(prefix="gcf-jax-test-cache-")
-        # Set in the environment, so xdist's workers and the tests' subprocesses inherit it.
-        os.environ[_CACHE] = _created_cache
-        os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
-        os.environ["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"] = "0"
-    jax.config.update("jax_compilation_cache_dir", os.environ[_CACHE])
-    jax.config.update(
-        "jax_persistent_cache_min_compile_time_secs",
-        float(os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", 1.0)),
-    )
-    jax.config.update(
-        "jax_persistent_cache_min_entry_size_bytes",
-        int(os.environ.get("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", 0)),
-    )
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return  # the user's, or the controller's inherited by this xdist worker: JAX read it at import
+    _created_cache = tempfile.mkdtemp(prefix="gcf-jax-test-cache-")
+    settings = {
+        "jax_compilation_cache_dir": _created_cache,
+        "jax_persistent_cache_min_compile_time_secs": 0.0,
+        "jax_persistent_cache_min_entry_size_bytes": 0,
+    }
+    for name, value in settings.items():
+        jax.config.update(name, value)
+        # In the environment too, so xdist's workers and the tests' subprocesses inherit it.
+        os.environ[name.upper()] = str(value)
 
 
 def pytest_unconfigure(config):

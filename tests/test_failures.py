@@ -47,13 +47,10 @@ def reference(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def env(tmp_path_factory):
-    """The environment of the `gcf` subprocesses: one compilation cache for all of them."""
-    cache = tmp_path_factory.mktemp("jax_cache")
-    return {
-        **os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": str(cache),
-        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0", "PYTHONUNBUFFERED": "1",
-    }  # fmt: skip
+def env():
+    """The environment of the `gcf` subprocesses; they inherit the session's compilation
+    cache (conftest.py)."""
+    return {**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONUNBUFFERED": "1"}
 
 
 def gcf_process(env, *argv, **kwargs):

@@ -13,7 +13,13 @@ separately, a one-member model, and reports:
   uncertainty-aware control (`gcf.evaluate.control_config`), for both models;
 - the rank correlation of `σ_x` with the distance to the nearest demonstration over the
   demo figure's 60 × 60 grid (`gcf.evaluate.uncertainty_map`);
+- the same ratio from the demonstrations' own first positions, at rest (what the grid's
+  ratio can be expected to reach), and the demonstrations' final speed over their peak;
 - the training time.
+
+With `--runs DIR` the trained runs are kept in `DIR`, and a run already there with the same
+data, model, training and seed is measured again without training (its training time is the
+one it took).
 
 With `--seeds S` every model is trained with seeds `0 … S-1` (model keys and training seeds)
 and each figure is the mean over seeds, with its standard deviation beside it: one training
@@ -28,6 +34,7 @@ with a note, when it is absent.
 
 import argparse
 import dataclasses
+import json
 import numbers
 import pathlib
 import tempfile
@@ -36,7 +43,7 @@ import time
 import numpy as np
 
 import gcf_jax as gcf
-from gcf_jax.recipes import DEMO_MODEL, configuration, train_run
+from gcf_jax.recipes import DEMO_MODEL, configuration, load_run, run_differences, train_run
 
 from _results import earlier_rows, write_results
 from _runs import DIGILETS, digilets_root
@@ -54,12 +61,29 @@ EF = {
 DATASETS = ["lasa:Leaf_2", "lasa:Snake", "lasa:Spoon", "lasa:GShape", "digilets:l", "digilets:e"]
 
 
+def trained(spec, run_dir, *, config, ensemble, root, seed=0):
+    """The model of `run_dir` when it holds this very run (`run_differences`: the same data,
+    model, training and seed), else trained there: `(model, dataset, history, seconds)`."""
+    args = dict(config=dataclasses.replace(config, seed=seed), seed=seed, root=root, **{**DEMO_MODEL, "ensemble": ensemble})
+    if (run_dir / "run.json").exists() and (run_dir / "history.json").exists() and not run_differences(run_dir, spec, **args):
+        model, dataset = load_run(run_dir)
+        history = json.loads((run_dir / "history.json").read_text())
+        print(f"{spec}: measuring the run already in {run_dir} (trained in {history['seconds']:.0f} s)", flush=True)
+        return model, dataset, history, history["seconds"]
+    return train_run(spec, run_dir, **args)
+
+
+def end_speed(dataset) -> float:
+    """The demonstrations' speed at their last state over their peak speed (median over
+    them): data that end moving leave a rollout run past their end off the data."""
+    d = dataset.dim
+    speeds = [np.linalg.norm(np.asarray(x)[:, d : 2 * d], axis=1) for x in dataset.states]
+    return float(np.median([v[-1] / v.max() for v in speeds if v.max() > 0]))
+
+
 def measure(spec, run_dir, *, config, ensemble, root, seed=0):
     t0 = time.perf_counter()
-    model, dataset, history, seconds = train_run(
-        spec, run_dir, config=dataclasses.replace(config, seed=seed), seed=seed, root=root,
-        **{**DEMO_MODEL, "ensemble": ensemble},
-    )
+    model, dataset, history, seconds = trained(spec, run_dir, config=config, ensemble=ensemble, root=root, seed=seed)
     result = gcf.evaluate.evaluate(model, dataset)
     row = {
         "ensemble": ensemble,
@@ -71,6 +95,8 @@ def measure(spec, run_dir, *, config, ensemble, root, seed=0):
         "dtwd_std": result["dtwd_std"],
         "convergence_ratio": result["convergence_ratio"],
         "convergence_ratio_control": result["convergence_ratio_control"],
+        "convergence_ratio_data_starts": result["convergence_ratio_data_starts"],
+        "data_end_speed": end_speed(dataset),
         "grid_rollouts_finite": result["grid_rollouts_finite"],
         "grid_rollouts_control_diverged": result["grid_rollouts_control_diverged"],
     }
@@ -133,16 +159,20 @@ def markdown(results, config, seeds: int = 1) -> str:
         f"`gcf train` defaults on each dataset ({config.epochs} epochs, N = 5 and a separately "
         "trained N = 1). Convergence ratios from the 10 × 10 grid of `gcf evaluate` (starts at "
         "rest, s = s0), without and with the uncertainty-aware control. EF: the official "
-        "Euclideanizing-Flows code on the same demonstrations." + over,
+        "Euclideanizing-Flows code on the same demonstrations. From the data's starts: the "
+        "same rollouts from each demonstration's first position, at rest, which bounds what "
+        "the grid's ratio can be expected to reach; the data's end speed: the demonstrations' "
+        "final speed over their peak (median), the part of a rollout past the data's end "
+        "runs off them when it is high." + over,
         "",
         "| dataset | DTWD | ratio | ratio, control | N = 1: ratio, control | control's gain | "
         "ensemble's gain | σ_x rank corr. | σ_z along rollouts: off / on data (floor) | "
-        "train s | EF: DTWD, ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "from the data's starts: N = 5, N = 1 | data's end speed | train s | EF: DTWD, ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for spec, r in results.items():
         if "skipped" in r:
-            lines.append(f"| {spec} | skipped: {r['skipped']} | | | | | | | | | |")
+            lines.append(f"| {spec} | skipped: {r['skipped']} |" + " |" * 11)
             continue
         e, o = r["ensemble"], r["single"]
         ef = EF.get(spec)
@@ -152,13 +182,18 @@ def markdown(results, config, seeds: int = 1) -> str:
         u_text = f"{u['off_data_median']:.3g} / {u['on_data_median']:.3g} ({u['sigma_floor']:.3g})" if u else "—"
         if u and "distance_spearman" in u:  # rows measured before it was recorded have none
             u_text += f", ρ {u['distance_spearman']:.2f}"
+        # Rows measured before these were recorded have none.
+        has = "convergence_ratio_data_starts" in e and "convergence_ratio_data_starts" in o
+        starts_text = f"{_pm(e, 'convergence_ratio_data_starts', 3)}, {_pm(o, 'convergence_ratio_data_starts', 3)}" if has else "—"
+        end_text = f"{e['data_end_speed']:.2f}" if "data_end_speed" in e else "—"
         lines.append(
             f"| {spec} | {_dtwd(e, seeds)} {e['units']} | "
             f"{_pm(e, 'convergence_ratio', 3)} | {_pm(e, 'convergence_ratio_control', 3)} | "
             f"{_pm(o, 'convergence_ratio', 3)}, {_pm(o, 'convergence_ratio_control', 3)} | "
             f"{e['convergence_ratio_control'] - e['convergence_ratio']:+.3f} | "
             f"{e['convergence_ratio_control'] - o['convergence_ratio_control']:+.3f} | "
-            f"{'—' if rho is None else f'{rho:.2f}'} | {u_text} | {e['train_seconds']:.0f} | {ef_text} |"
+            f"{'—' if rho is None else f'{rho:.2f}'} | {u_text} | {starts_text} | {end_text} | "
+            f"{e['train_seconds']:.0f} | {ef_text} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -170,7 +205,7 @@ def main(argv=None):
     parser.add_argument("--seeds", type=int, default=1, help="seeds per model: figures are means over them (default 1)")
     parser.add_argument("--digilets", default=DIGILETS)
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
-    parser.add_argument("--runs", default=None, help="where to keep the trained runs (default: a temporary folder)")
+    parser.add_argument("--runs", default=None, help="where to keep the trained runs (default: a temporary folder); a run already there with the same settings is measured, not retrained")
     parser.add_argument("--quick", action="store_true", help="a few epochs on one dataset, for the tests")
     args = parser.parse_args(argv)
     if args.seeds < 1:

@@ -164,6 +164,8 @@ def _print_evaluation(result):
     if result.get("convergence_ratio_control") is not None:
         line += f", {fmt(result['convergence_ratio_control'], '.3f')} with the uncertainty-aware control"
     print(line)
+    if result.get("convergence_ratio_data_starts") is not None:
+        print(f"  from the demonstrations' own starts (at rest): {fmt(result['convergence_ratio_data_starts'], '.3f')}")
     bad = result.get("reproductions_diverged", 0)
     if bad:
         print(f"  {bad} of {len(result['dtwd'])} reproductions are non-finite (DTWD nan)")

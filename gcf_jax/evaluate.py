@@ -6,7 +6,7 @@ are GCF's.
 
 - `evaluate(model, dataset)`: what `gcf evaluate` prints: DTWD per demonstration and the
   convergence ratio of rollouts from a grid of starts.
-- `reproductions`, `grid_starts`, `grid_finite`, `uncertainty_contrast`: its parts.
+- `reproductions`, `grid_starts`, `data_starts`, `grid_finite`, `uncertainty_contrast`: its parts.
 - `generalisation`: convergence ratios of rollouts with the uncertainty-aware control of
   `gcf.control` (paper Table 6).
 """
@@ -115,21 +115,31 @@ GRID_STEPS = 300  # samples of every grid rollout, over `rollout_duration`
 
 def control_config(model: GCF, dataset, **changes) -> ControlConfig:
     """The uncertainty-aware controller that `evaluate` scores: `gcf.control.ControlConfig`'s
-    default cost, penalising `σ_z` above the ensemble's level on its own demonstrations
-    (`gcf.control.uncertainty_floor`), at the step of the grid rollouts, with a short
-    horizon and two solver iterations per step so that a grid of rollouts takes about a
-    minute on two cores. `changes` replace any field.
+    default weights, penalising the uncertainty at the position a latent state decodes to
+    (`uncertainty="position"`: `σ_x` on the start manifold, the uncertainty map's measure)
+    above the ensemble's level on its own demonstrations (`gcf.control.uncertainty_floor`),
+    at the step of the grid rollouts, with a short horizon and two solver iterations per
+    step so that a grid of rollouts takes about a minute on two cores. `changes` replace any
+    field; the floor follows the measure unless `sigma_floor` is among them.
+
+    Why the position's uncertainty: along the grid's rollouts `σ_z` does not rank with the
+    distance to the data (the members disagree on the momenta of moving states), and
+    lowering it pulls rollouts towards rest; `σ_x` on the start manifold rises with the
+    distance from the demonstrations (docs/guide.md, "Fit and reach").
 
     ```python
     config = gcf.evaluate.control_config(model, dataset, iterations=5)
     ```
     """
-    from .control import uncertainty_floor
+    from .control import data_start_action, uncertainty_floor
 
+    measure = changes.get("uncertainty", "position")
     fields = dict(
         horizon=16, iterations=2, cost_stride=4, dt=rollout_duration(dataset) / (GRID_STEPS - 1),
-        sigma_floor=uncertainty_floor(model, dataset) if model.ensemble > 1 else 0.0,
+        uncertainty=measure, start_action=data_start_action(dataset),
     )  # fmt: skip
+    if "sigma_floor" not in changes:
+        fields["sigma_floor"] = uncertainty_floor(model, dataset, uncertainty=measure) if model.ensemble > 1 else 0.0
     return ControlConfig(**{**fields, **changes})
 
 
@@ -154,6 +164,8 @@ def evaluate(
 
     **Returns:** a JSON-ready dict with keys `dtwd`, `dtwd_mean`, `dtwd_std`,
     `dtwd_normalised`, `dtwd_per_point`, `convergence_ratio`, `convergence_ratios`,
+    `convergence_ratio_data_starts` (the same rollouts from `data_starts`: the
+    demonstrations' first positions, at rest),
     `grid_rollouts_finite` (whether all are), `grid_rollouts_diverged` (how many are not:
     each scores 0), `reproductions_diverged` (non-finite reproductions: their DTWD is NaN),
     `model` (its family) and, with control, `convergence_ratio_control` and
@@ -185,16 +197,11 @@ def evaluate(
         ub = np.asarray(norm.denormalise_positions(b))
         dtw_user.append(metrics.dtwd(ua, ub))
         dtw_point.append(metrics.dtwd(ua, ub, per_point=True))
-    starts = grid_starts(dataset, n=grid, margin=margin)
-    ts = jnp.linspace(0.0, rollout_duration(dataset), GRID_STEPS)
-    rollouts = np.asarray(predict_many(model, jnp.asarray(starts), ts))
-    finite_each = np.all(np.isfinite(rollouts.reshape(len(rollouts), -1)), axis=1)
-    # A rollout that leaves the maps' domain converges nowhere: ratio 0, and it is counted.
-    ratios = [
-        metrics.convergence_ratio(r[:, : dataset.dim], dataset.positions) if ok else 0.0
-        for r, ok in zip(rollouts, finite_each)
-    ]
+    ratios, finite_each = _rollout_ratios(model, dataset, grid_starts(dataset, n=grid, margin=margin))
     finite = bool(np.all(finite_each))
+    # The same rollouts from where the demonstrations start (at rest): the grid's ratio
+    # cannot be expected above what the model scores from the data's own starts.
+    data_ratios, _ = _rollout_ratios(model, dataset, data_starts(dataset))
     extra = {}
     if control is not False and not isinstance(model, GCF):
         # The same keys for every model; the controller needs GCF's latent system.
@@ -225,11 +232,33 @@ def evaluate(
         "dtwd_per_point_mean": float(np.mean(dtw_point)),
         "convergence_ratio": float(np.mean(ratios)),
         "convergence_ratios": [float(r) for r in ratios],
+        "convergence_ratio_data_starts": float(np.mean(data_ratios)),
         "grid_rollouts_finite": finite,
         "grid_rollouts_diverged": int(np.sum(~finite_each)),
         "reproductions_diverged": int(np.sum(~np.isfinite(dtw_user))),
         "grid": int(grid),
     }
+
+
+def data_starts(dataset) -> np.ndarray:
+    """Start states at each demonstration's first position, at rest, with the action `s0`
+    (`gcf.canonical.start_state`, normalised units): `(num_demonstrations, 2d+1)`."""
+    first = np.stack([np.asarray(p)[0] for p in dataset.positions]).astype(np.float32)
+    return start_state(first, dataset=dataset, units="normalised")
+
+
+def _rollout_ratios(model, dataset, starts) -> tuple[list[float], np.ndarray]:
+    """Convergence ratios of `evaluate`'s rollouts (no control) from `starts`, and whether
+    each rollout is finite."""
+    ts = jnp.linspace(0.0, rollout_duration(dataset), GRID_STEPS)
+    rollouts = np.asarray(predict_many(model, jnp.asarray(starts), ts))
+    finite_each = np.all(np.isfinite(rollouts.reshape(len(rollouts), -1)), axis=1)
+    # A rollout that leaves the maps' domain converges nowhere: ratio 0, and it is counted.
+    ratios = [
+        metrics.convergence_ratio(r[:, : dataset.dim], dataset.positions) if ok else 0.0
+        for r, ok in zip(rollouts, finite_each)
+    ]
+    return ratios, finite_each
 
 
 def grid_finite(model: AbstractModel, dataset, *, n: int = 20, low: float = -1.0, high: float = 1.0) -> dict:
@@ -354,18 +383,19 @@ def uncertainty_map(model: GCF, dataset, *, n: int = 60, margin: float = 0.25) -
 
 def rollout_uncertainty(model: GCF, dataset, *, grid: int = 10, margin: float = 0.1, eps: float = 0.02) -> dict:
     """Whether the uncertainty-aware control can pull the grid's rollouts towards the data:
-    `σ_z` along the rollouts of the convergence grid without control, split into the steps
-    on the data (within `eps` of a demonstration position, normalised) and off it.
+    the controller's uncertainty (`control_config`'s measure, `gcf.control.uncertainty`)
+    along the rollouts of the convergence grid without control, split into the steps on the
+    data (within `eps` of a demonstration position, normalised) and off it.
 
-    The controller penalises `σ_z` above `control_config`'s floor; it helps only where the
-    rollouts' steps off the data have `σ_z` above the floor and above the steps on it. When
-    `off_data_median <= on_data_median`, lowering `σ_z` does not lead towards the data.
+    The controller penalises that uncertainty above `control_config`'s floor; it helps only
+    where the rollouts' steps off the data lie above the floor and above the steps on it.
+    When `off_data_median <= on_data_median`, lowering it does not lead towards the data.
 
     **Returns:** a JSON-ready dict: `on_data_median`, `off_data_median`, `sigma_floor` (the
     controller's), `off_data_above_floor` (fraction of the off-data steps above it),
-    `off_data_fraction` (of all steps), and `distance_spearman`: the rank correlation of `σ_z`
+    `off_data_fraction` (of all steps), and `distance_spearman`: the rank correlation of that uncertainty
     with the step's distance to the nearest demonstration position, over all steps (near 1
-    when lowering `σ_z` leads towards the data; NaN when either is constant).
+    when lowering it leads towards the data; NaN when either is constant).
 
     ```python
     gcf.evaluate.rollout_uncertainty(model, dataset)["off_data_median"]

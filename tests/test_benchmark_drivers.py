@@ -8,6 +8,7 @@ import pathlib
 import subprocess
 import sys
 
+import jax
 import numpy as np
 import pytest
 
@@ -336,3 +337,28 @@ def test_fit_and_reach_gives_means_and_spreads_over_seeds(bench):
     assert "seeds" not in fit_and_reach.run_settings(config) and fit_and_reach.run_settings(config, 3)["seeds"] == 3
     with pytest.raises(SystemExit):
         fit_and_reach.main(["--seeds", "0"])
+    # Rows that record the ratio from the data's own starts show it beside the N = 1 model's.
+    extra = {"convergence_ratio_data_starts": 0.75, "data_end_speed": 0.5}
+    text = fit_and_reach.markdown({"lasa:Leaf_2": {"ensemble": {**one, **extra}, "single": {**one, **extra}}}, config)
+    assert "| 0.750, 0.750 | 0.50 | 100 |" in text
+
+
+def test_fit_and_reach_measures_a_run_it_finds_without_training_it(bench, tmp_path, monkeypatch, capsys):
+    import fit_and_reach
+
+    import gcf_jax as gcf
+
+    monkeypatch.setattr(fit_and_reach, "DEMO_MODEL", dict(ensemble=2, num_flows=1, features=8))
+    config = dataclasses.replace(gcf.recipes.configuration("demo", epochs=2), chunk=1, progress=False)
+    args = dict(config=config, ensemble=2, root=None, seed=0)
+    first = fit_and_reach.trained("damped_oscillator", tmp_path, **args)
+    again = fit_and_reach.trained("damped_oscillator", tmp_path, **args)
+    assert "measuring the run already in" in capsys.readouterr().out
+    assert again[2]["loss"] == first[2]["loss"] and again[3] == pytest.approx(first[3])
+    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(first[0]), jax.tree.leaves(again[0])))
+    # Another training is not this run: it is trained anew.
+    other = fit_and_reach.trained("damped_oscillator", tmp_path, **{**args, "seed": 1})
+    assert "measuring" not in capsys.readouterr().out and other[2]["loss"] != first[2]["loss"]
+    # The data's end speed: each demonstration's last |p| over its largest (d = 1: |p|).
+    speeds = [np.abs(np.asarray(x)[:, 1]) for x in first[1].states]
+    assert fit_and_reach.end_speed(first[1]) == pytest.approx(np.median([v[-1] / v.max() for v in speeds]))

@@ -125,6 +125,45 @@ def test_single_member_has_no_uncertainty_and_no_control(model, data, config):
     assert float(jnp.abs(plan).max()) == 0.0
 
 
+def test_position_uncertainty_is_sigma_x_at_the_decoded_start(model, data, config):
+    from gcf_jax.canonical import start_state
+
+    s0 = gcf.control.data_start_action(data)
+    assert s0 == pytest.approx(float(grid_starts(data, n=2)[0, -1]))
+    position = dataclasses.replace(config, uncertainty="position", start_action=s0)
+    x = jnp.asarray(grid_starts(data, n=3, margin=0.3)[0])
+    z = model.encode_mean_normalised(x) + 0.05  # a latent state that is not at rest
+    q = np.asarray(jnp.mean(model.decode_normalised(z), axis=0))[:2]
+    start = jnp.asarray(start_state(q, dataset=data, units="normalised"))
+    expected = model.sigma_x_normalised(start)
+    assert float(gcf.control.uncertainty(model, z, position)) == pytest.approx(float(expected), rel=1e-5)
+    assert float(gcf.control.uncertainty(model, z, config)) == pytest.approx(float(model.sigma_z(z)), rel=1e-6)
+    # Its floor is the quantile of sigma_x at start states on the demonstration positions.
+    starts = start_state(np.concatenate(data.positions), dataset=data, units="normalised")
+    sigma = np.asarray(gcf.evaluate.sigma_x_many(model, jnp.asarray(starts)))
+    floor = gcf.control.uncertainty_floor(model, data, uncertainty="position", quantile=0.5)
+    assert floor == pytest.approx(float(np.median(sigma)), rel=1e-5)
+    with pytest.raises(ValueError, match="uncertainty"):
+        gcf.control.uncertainty_floor(model, data, uncertainty="sigma")
+    # The rollout reports the measure its controller penalises, and the cost uses it.
+    result = gcf.control.rollout(model, x, 6, config=position, control=False)
+    along = jax.vmap(lambda z: gcf.control.uncertainty(model, z, position))(result.latents)
+    assert np.allclose(result.sigma, along, rtol=1e-5)
+    plan = 0.1 * jnp.ones((position.horizon, 5))
+    with_floor = dataclasses.replace(position, sigma_floor=1e9)
+    effort = position.w_effort * float(jnp.sum(plan**2)) * position.dt
+    assert float(gcf.control.plan_cost(model, z, plan, with_floor)) == pytest.approx(effort, rel=1e-5)
+    assert float(gcf.control.plan_cost(model, z, plan, position)) > effort
+
+
+def test_evaluations_controller_penalises_the_position_uncertainty(model, data):
+    config = gcf.evaluate.control_config(model, data)
+    assert config.uncertainty == "position" and config.start_action == gcf.control.data_start_action(data)
+    assert config.sigma_floor == pytest.approx(gcf.control.uncertainty_floor(model, data, uncertainty="position"))
+    latent = gcf.evaluate.control_config(model, data, uncertainty="latent")
+    assert latent.sigma_floor == pytest.approx(gcf.control.uncertainty_floor(model, data))
+
+
 def test_obstacle_energy_peaks_at_the_obstacle(model, data):
     centre = data.positions[0][20]
     obs = Obstacle.disc(model, centre, 0.05, num=16, samples=4, dataset=data, key=jr.key(1))
@@ -266,6 +305,9 @@ def test_safe_latent_steps_keep_the_contact_law(x64):
         (dict(dt=0.0), "dt"),
         (dict(cost_stride=0), "cost_stride"),
         (dict(sigma_floor=-1.0), "sigma_floor"),
+        (dict(uncertainty="sigma"), "uncertainty"),
+        (dict(uncertainty="position"), "start_action"),
+        (dict(uncertainty="position", start_action=float("nan")), "start_action"),
     ],
 )
 def test_bad_config(kwargs, name):

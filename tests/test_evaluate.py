@@ -41,6 +41,15 @@ def test_evaluate_with_and_without_control():
     assert len(both["convergence_ratios_control"]) == 4
     with pytest.raises(ValueError, match="control"):
         gcf.evaluate.evaluate(model, dataset, grid=2, control="yes")
+    # From each demonstration's first position, at rest: the same rollouts as the grid's.
+    starts = gcf.evaluate.data_starts(dataset)
+    d = dataset.dim
+    assert starts.shape == (len(dataset.positions), 2 * d + 1) and np.all(starts[:, d : 2 * d] == 0.0)
+    assert np.allclose(starts[:, :d], [p[0] for p in dataset.positions])
+    ts = jnp.linspace(0.0, gcf.evaluate.rollout_duration(dataset), 300)
+    rollouts = np.asarray(gcf.evaluate.predict_many(model, jnp.asarray(starts), ts))
+    expected = np.mean([gcf.metrics.convergence_ratio(r[:, :d], dataset.positions) for r in rollouts])
+    assert plain["convergence_ratio_data_starts"] == pytest.approx(expected)
 
 
 def test_uncertainty_map_ranks_distance():

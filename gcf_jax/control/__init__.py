@@ -12,12 +12,14 @@ the cost; `track` is the safe-stop experiment.
 
 **The cost.** Per step `t` of the horizon,
 
-    c_t = w_sigma · (σ_z(z_t) - σ_0)_+ + w_obstacle · E_obs(z_t) + w_effort · |u_t|²,
+    c_t = w_sigma · (σ(z_t) - σ_0)_+ + w_obstacle · E_obs(z_t) + w_effort · |u_t|²,
 
-summed over the horizon and multiplied by `dt`. `σ_z` is `GCF.sigma_z`, the ensemble's
-latent variance summed over components (paper eq. 14); eq. 18 writes `σ_z²`, but `GCF.sigma_z`
-is already a variance, so it is used as it is: the cost is quadratic in the members'
-disagreement, as the effort term is in `u`. `σ_0 = ControlConfig.sigma_floor` (default 0, the
+summed over the horizon and multiplied by `dt`. `σ` is `uncertainty(model, z, config)`: by
+default `σ_z = GCF.sigma_z`, the ensemble's latent variance summed over components (paper
+eq. 14); eq. 18 writes `σ_z²`, but `GCF.sigma_z` is already a variance, so it is used as it
+is: the cost is quadratic in the members' disagreement, as the effort term is in `u`. With
+`ControlConfig(uncertainty="position")` it is `σ_x` at the start state of the decoded
+position instead (what `gcf.evaluate.control_config` scores). `σ_0 = ControlConfig.sigma_floor` (default 0, the
 paper's cost) is the disagreement the ensemble has on its own demonstrations
 (`uncertainty_floor`): below it there is nothing to reduce, so on the data the optimal
 control is exactly zero instead of chasing the members' residual disagreement.
@@ -39,6 +41,8 @@ from ._receding import rollout_many as rollout_many
 from ._shooting import default_optimizer as default_optimizer
 from ._shooting import plan_cost as plan_cost
 from ._shooting import solve as solve
-from ._shooting import uncertainty_floor as uncertainty_floor
+from ._uncertainty import data_start_action as data_start_action
+from ._uncertainty import uncertainty as uncertainty
+from ._uncertainty import uncertainty_floor as uncertainty_floor
 from ._track import TrackResult as TrackResult
 from ._track import track as track

@@ -6,6 +6,9 @@ import dataclasses
 
 from .._checks import Integer, Real, as_float, as_int
 
+# How the controller measures the ensemble's uncertainty (`gcf.control.uncertainty`).
+UNCERTAINTIES = ("latent", "position")
+
 
 @dataclasses.dataclass(frozen=True)
 class ControlConfig:
@@ -25,8 +28,13 @@ class ControlConfig:
     - `cost_stride`: evaluate `σ_z` (the expensive term: it decodes and re-encodes with every
       member) only at every `cost_stride`-th state of the horizon, weighted by the stride so
       that the sum keeps its scale. The obstacle and effort terms are cheap and use every step.
-    - `sigma_floor`: `σ_0 >= 0`; only `σ_z` above it is penalised (`uncertainty_floor`
-      measures it on the training data).
+    - `sigma_floor`: `σ_0 >= 0`; only the uncertainty above it is penalised
+      (`uncertainty_floor` measures it on the training data).
+    - `uncertainty`: what the cost's uncertainty is (`gcf.control.uncertainty`): `"latent"`,
+      `σ_z` of the latent state (paper eq. 14), or `"position"`, `σ_x` at the start state of
+      the position it decodes to (the uncertainty map's measure).
+    - `start_action`: the action of the data's start states (`dataset.meta["s0"]`,
+      normalised; `gcf.control.data_start_action(dataset)`), which `"position"` needs.
     - `u_max`: after every iteration each `u_t` is clipped to norm `u_max`, and a non-finite
       gradient counts as zero: far from the data `σ_z`'s gradient can spike (the decoders
       extrapolate), and one huge step would throw the latent state where the maps overflow.
@@ -46,6 +54,8 @@ class ControlConfig:
     cost_stride: Integer = 1
     sigma_floor: Real = 0.0
     u_max: Real = 10.0
+    uncertainty: str = "latent"
+    start_action: Real | None = None
 
     def __post_init__(self):
         # Stored as Python numbers: the config is hashable and configures the compiled solver.
@@ -54,6 +64,15 @@ class ControlConfig:
             checked[name] = as_float(name, getattr(self, name), low=0.0)
         for name in ("w_sigma", "w_obstacle", "w_effort", "sigma_floor"):
             checked[name] = as_float(name, getattr(self, name), low=0.0, open_low=False)
+        if self.uncertainty not in UNCERTAINTIES:
+            raise ValueError(f"`uncertainty` must be one of {UNCERTAINTIES}, got {self.uncertainty!r}.")
+        if self.start_action is not None:
+            checked["start_action"] = as_float("start_action", self.start_action)
+        elif self.uncertainty == "position":
+            raise ValueError(
+                "`start_action` must be the action of the data's start states "
+                "(gcf.control.data_start_action(dataset)) when `uncertainty` is 'position', got None."
+            )
         for name, value in checked.items():
             object.__setattr__(self, name, value)
         if self.cost_stride > self.horizon:

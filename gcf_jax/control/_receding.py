@@ -14,6 +14,7 @@ from .._normaliser import Normaliser
 from ._config import ControlConfig
 from ._obstacle import Obstacle, check_obstacle
 from ._shooting import check_plan, check_problem, controlled_step, shoot
+from ._uncertainty import uncertainty
 
 
 class RolloutResult(eqx.Module):
@@ -21,7 +22,7 @@ class RolloutResult(eqx.Module):
 
     **Fields:** `times` `(T,)`, `states` `(T, 2d+1)` ambient (ensemble-mean decode),
     `latents` `(T, 2d+1)`, `controls` `(T-1, 2d+1)` (the applied `u_t`), `sigma` `(T,)`
-    (`σ_z` along the way), `normaliser`. `user_states()` / `user_times()` give the user's units.
+    (the controller's uncertainty along the way, `gcf.control.uncertainty`), `normaliser`. `user_states()` / `user_times()` give the user's units.
     """
 
     times: Float[Array, " T"]
@@ -97,7 +98,7 @@ def _rollout_core(model, z0, plan0, steps, config, obstacle, control, optimizer)
     _, (zs, us) = jax.lax.scan(body, (z0, plan0), None, length=steps)
     zs = jnp.concatenate([z0[None], zs], axis=0)
     xs = jax.vmap(lambda z: jnp.mean(model.decode_normalised(z), axis=0))(zs)
-    sigma = jax.vmap(model.sigma_z)(zs)
+    sigma = jax.vmap(lambda z: uncertainty(model, z, config))(zs)
     return xs, zs, us, sigma
 
 

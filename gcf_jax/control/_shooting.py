@@ -5,7 +5,6 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optax
 from jaxtyping import Array, ArrayLike, Float
 
@@ -14,6 +13,7 @@ from .._integrate import latent_step
 from .._model import GCF
 from ._config import ControlConfig
 from ._obstacle import Obstacle, check_obstacle
+from ._uncertainty import uncertainty
 
 
 def controlled_step(model: GCF, z: Float[Array, " D"], u: Float[Array, " D"], dt) -> Float[Array, " D"]:
@@ -56,51 +56,13 @@ def plan_cost(
 
     _, zs = jax.lax.scan(step, z0, plan)
     k = config.cost_stride
-    # States z_k, z_2k, ...: σ_z costs 2N map evaluations, the rest is cheap.
-    excess = jax.nn.relu(jax.vmap(model.sigma_z)(zs[k - 1 :: k]) - config.sigma_floor)
+    # States z_k, z_2k, ...: the uncertainty costs 2N-3N map evaluations, the rest is cheap.
+    excess = jax.nn.relu(jax.vmap(lambda z: uncertainty(model, z, config))(zs[k - 1 :: k]) - config.sigma_floor)
     sigma = k * jnp.sum(excess)
     cost = config.w_sigma * sigma + config.w_effort * jnp.sum(plan**2)
     if obstacle is not None:
         cost = cost + config.w_obstacle * jnp.sum(jax.vmap(obstacle.energy)(zs))
     return cost * dt
-
-
-def uncertainty_floor(model: GCF, dataset, *, quantile: float = 0.95) -> float:
-    """The ensemble's disagreement on its own demonstrations, a `ControlConfig.sigma_floor`.
-
-    **Arguments:**
-
-    - `model`: a `GCF`.
-    - `dataset`: its training data (normalised states).
-    - `quantile`: which quantile of `σ_z` over the encoded states, in `[0, 1]`.
-
-    **Returns:** that quantile, a float (normalised units).
-
-    ```python
-    config = gcf.control.ControlConfig(sigma_floor=gcf.control.uncertainty_floor(model, data))
-    ```
-    """
-    check_type("model", model, GCF, "gcf.GCF")
-    if not 0.0 <= quantile <= 1.0:
-        raise ValueError(f"`quantile` must be in [0, 1], got {quantile!r}.")
-    states = jnp.asarray(np.concatenate(dataset.states))
-    if states.shape[-1] != 2 * model.d + 1:
-        raise ValueError(
-            f"`dataset` must have states of width {2 * model.d + 1} like the model, "
-            f"got {states.shape[-1]}."
-        )
-    sigma = np.asarray(_sigma_on_states(model, states))
-    finite = np.isfinite(sigma)
-    if not finite.any():
-        raise ValueError("`model`'s uncertainty is not finite on any state of `dataset`.")
-    # States where the maps overflow say nothing about the ensemble's level on the data.
-    return float(np.quantile(sigma[finite], quantile))
-
-
-@eqx.filter_jit
-def _sigma_on_states(model: GCF, states):
-    z = jax.vmap(model.encode_mean_normalised)(states)
-    return jax.vmap(model.sigma_z)(z)
 
 
 def default_optimizer(config: ControlConfig) -> optax.GradientTransformation:

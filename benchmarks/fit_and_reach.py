@@ -103,7 +103,7 @@ def measure(spec, run_dir, *, config, ensemble, root, seed=0):
     if ensemble > 1 and dataset.dim == 2:
         row["sigma_x_spearman"] = gcf.evaluate.uncertainty_map(model, dataset)["spearman"]
     if ensemble > 1:
-        # Whether σ_z along the grid's rollouts says where the data are: what control needs.
+        # Whether the controller's uncertainty along the grid's rollouts says where the data are.
         row["rollout_uncertainty"] = gcf.evaluate.rollout_uncertainty(model, dataset)
     row["seconds_total"] = time.perf_counter() - t0
     return row
@@ -166,7 +166,7 @@ def markdown(results, config, seeds: int = 1) -> str:
         "runs off them when it is high." + over,
         "",
         "| dataset | DTWD | ratio | ratio, control | N = 1: ratio, control | control's gain | "
-        "ensemble's gain | σ_x rank corr. | σ_z along rollouts: off / on data (floor) | "
+        "ensemble's gain | σ_x rank corr. | controller's σ along rollouts: off / on data (floor) | "
         "from the data's starts: N = 5, N = 1 | data's end speed | train s | EF: DTWD, ratio |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]

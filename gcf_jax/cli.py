@@ -330,7 +330,14 @@ def cmd_evaluate(args):
     from .recipes import load_run
 
     model, dataset = load_run(args.dir)
-    result = evaluate(model, dataset, grid=args.grid, control=not args.no_control)
+    control = False
+    if not args.no_control:
+        from ._model import GCF
+        from .evaluate import control_config
+
+        # A baseline has no latent system to control: `evaluate` reports its keys as null.
+        control = control_config(model, dataset, uncertainty=args.uncertainty) if isinstance(model, GCF) else True
+    result = evaluate(model, dataset, grid=args.grid, control=control)
     if args.json:
         print(_json(result))
     else:
@@ -601,6 +608,11 @@ def _parser() -> _Parser:
     p.add_argument(
         "--no-control", action="store_true",
         help="skip the rollouts with the uncertainty-aware control (convergence_ratio_control)",
+    )
+    p.add_argument(
+        "--uncertainty", choices=("position", "latent"), default="position",
+        help="what the controller penalises: the uncertainty at the decoded position (default) "
+        "or the paper's latent sigma_z (gcf.control.ControlConfig.uncertainty)",
     )
     p.set_defaults(func=cmd_evaluate)
 

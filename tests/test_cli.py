@@ -58,6 +58,12 @@ def test_evaluate_json(run_dir, capsys):
     assert 0.0 <= result["convergence_ratio_control"] <= 1.0
     assert len(result["dtwd"]) == 8  # the damped oscillator's demonstrations
     assert np.isfinite(result["dtwd_mean"]) and 0.0 <= result["convergence_ratio"] <= 1.0
+    assert 0.0 <= result["convergence_ratio_data_starts"] <= 1.0
+    # The paper's latent uncertainty instead of the position's: the same rollouts without control.
+    code, out, _ = gcf_cli(capsys, "evaluate", run_dir, "--json", "--grid", "3", "--uncertainty", "latent")
+    latent = json.loads(out.strip().splitlines()[-1])
+    assert code == 0 and latent["convergence_ratio"] == result["convergence_ratio"]
+    assert 0.0 <= latent["convergence_ratio_control"] <= 1.0
 
 
 def test_predict_from_a_position(run_dir, capsys):

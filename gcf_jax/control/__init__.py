@@ -19,8 +19,8 @@ default `σ_z = GCF.sigma_z`, the ensemble's latent variance summed over compone
 eq. 14); eq. 18 writes `σ_z²`, but `GCF.sigma_z` is already a variance, so it is used as it
 is: the cost is quadratic in the members' disagreement, as the effort term is in `u`. With
 `ControlConfig(uncertainty="position")` it is `σ_x` at the start state of the decoded
-position instead (what `gcf.evaluate.control_config` scores). `σ_0 = ControlConfig.sigma_floor` (default 0, the
-paper's cost) is the disagreement the ensemble has on its own demonstrations
+position instead (what `gcf.evaluate.control_config` scores). `σ_0 =
+ControlConfig.sigma_floor` (default 0, the paper's cost) is the disagreement the ensemble has on its own demonstrations
 (`uncertainty_floor`): below it there is nothing to reduce, so on the data the optimal
 control is exactly zero instead of chasing the members' residual disagreement.
 

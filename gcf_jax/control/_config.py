@@ -25,8 +25,8 @@ class ControlConfig:
     - `lr`: step of the default optimiser (`default_optimizer`: preconditioned gradient
       descent, `lr = 1` a full fixed-point step; Adam's learning rate if `w_effort = 0`).
     - `w_sigma`, `w_obstacle`, `w_effort`: weights `λ_σ`, `λ_o`, `λ_u` of the cost, `>= 0`.
-    - `cost_stride`: evaluate `σ_z` (the expensive term: it decodes and re-encodes with every
-      member) only at every `cost_stride`-th state of the horizon, weighted by the stride so
+    - `cost_stride`: evaluate the uncertainty (the expensive term: it decodes and re-encodes
+      with every member) only at every `cost_stride`-th state of the horizon, weighted by the stride so
       that the sum keeps its scale. The obstacle and effort terms are cheap and use every step.
     - `sigma_floor`: `σ_0 >= 0`; only the uncertainty above it is penalised
       (`uncertainty_floor` measures it on the training data).

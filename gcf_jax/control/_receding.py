@@ -22,7 +22,8 @@ class RolloutResult(eqx.Module):
 
     **Fields:** `times` `(T,)`, `states` `(T, 2d+1)` ambient (ensemble-mean decode),
     `latents` `(T, 2d+1)`, `controls` `(T-1, 2d+1)` (the applied `u_t`), `sigma` `(T,)`
-    (the controller's uncertainty along the way, `gcf.control.uncertainty`), `normaliser`. `user_states()` / `user_times()` give the user's units.
+    (the controller's uncertainty along the way, `gcf.control.uncertainty`), `normaliser`.
+    `user_states()` / `user_times()` give the user's units.
     """
 
     times: Float[Array, " T"]

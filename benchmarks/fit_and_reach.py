@@ -1,7 +1,7 @@
 """Fit and reach: one configuration that reproduces the demonstrations and returns to them.
 
     python benchmarks/fit_and_reach.py [--datasets lasa:Leaf_2 lasa:Snake ...] [--epochs N]
-        [--seeds S] [--digilets DIR] [--out benchmarks/results] [--quick]
+        [--seeds S] [--digilets DIR] [--runs DIR] [--out benchmarks/results] [--quick]
 
 For each dataset, with the defaults of `gcf train` (`gcf_jax.recipes`: `DEMO_MODEL` and
 `configuration("demo")`, untouched across datasets), trains a five-member ensemble and,

@@ -67,8 +67,11 @@ def uncertainty_floor(model: GCF, dataset, *, quantile: float = 0.95, uncertaint
             f"got {states.shape[-1]}."
         )
     if uncertainty == "position":
+        # The uncertainty map's own batched program: the floor compiles nothing new.
+        from ..evaluate import sigma_x_many
+
         starts = start_state(states[:, : model.d], dataset=dataset, units="normalised")
-        sigma = np.asarray(_sigma_x_on_states(model, jnp.asarray(starts)))
+        sigma = np.asarray(sigma_x_many(model, jnp.asarray(starts)))
     else:
         sigma = np.asarray(_sigma_z_on_states(model, jnp.asarray(states)))
     finite = np.isfinite(sigma)
@@ -88,8 +91,3 @@ def data_start_action(dataset) -> float:
 def _sigma_z_on_states(model: GCF, states):
     z = jax.vmap(model.encode_mean_normalised)(states)
     return jax.vmap(model.sigma_z)(z)
-
-
-@eqx.filter_jit
-def _sigma_x_on_states(model: GCF, states):
-    return jax.vmap(model.sigma_x_normalised)(states)

@@ -95,6 +95,7 @@ def measure(spec, run_dir, *, config, ensemble, root, seed=0):
         "dtwd_std": result["dtwd_std"],
         "convergence_ratio": result["convergence_ratio"],
         "convergence_ratio_control": result["convergence_ratio_control"],
+        "convergence_arrival": result["convergence_arrival"],
         "convergence_ratio_data_starts": result["convergence_ratio_data_starts"],
         "data_end_speed": end_speed(dataset),
         "grid_rollouts_finite": result["grid_rollouts_finite"],
@@ -163,16 +164,19 @@ def markdown(results, config, seeds: int = 1) -> str:
         "same rollouts from each demonstration's first position, at rest, which bounds what "
         "the grid's ratio can be expected to reach; the data's end speed: the demonstrations' "
         "final speed over their peak (median), the part of a rollout past the data's end "
-        "runs off them when it is high." + over,
+        "runs off them when it is high; steps off the data: the fraction of the grid rollouts' "
+        "steps (N = 5, without control) before they first reach the data and after they have "
+        "reached them (`gcf.metrics.arrival`)." + over,
         "",
         "| dataset | DTWD | ratio | ratio, control | N = 1: ratio, control | control's gain | "
         "ensemble's gain | σ_x rank corr. | controller's σ along rollouts: off / on data (floor) | "
-        "from the data's starts: N = 5, N = 1 | data's end speed | train s | EF: DTWD, ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "from the data's starts: N = 5, N = 1 | data's end speed | steps off the data: before / after arriving | "
+        "train s | EF: DTWD, ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for spec, r in results.items():
         if "skipped" in r:
-            lines.append(f"| {spec} | skipped: {r['skipped']} |" + " |" * 11)
+            lines.append(f"| {spec} | skipped: {r['skipped']} |" + " |" * 12)
             continue
         e, o = r["ensemble"], r["single"]
         ef = EF.get(spec)
@@ -186,13 +190,18 @@ def markdown(results, config, seeds: int = 1) -> str:
         has = "convergence_ratio_data_starts" in e and "convergence_ratio_data_starts" in o
         starts_text = f"{_pm(e, 'convergence_ratio_data_starts', 3)}, {_pm(o, 'convergence_ratio_data_starts', 3)}" if has else "—"
         end_text = f"{e['data_end_speed']:.2f}" if "data_end_speed" in e else "—"
+        if "convergence_arrival" in e:
+            after = 1.0 - e["convergence_ratio"] - e["convergence_arrival"]
+            off_text = f"{e['convergence_arrival']:.3f} / {after:.3f}"
+        else:
+            off_text = "—"
         lines.append(
             f"| {spec} | {_dtwd(e, seeds)} {e['units']} | "
             f"{_pm(e, 'convergence_ratio', 3)} | {_pm(e, 'convergence_ratio_control', 3)} | "
             f"{_pm(o, 'convergence_ratio', 3)}, {_pm(o, 'convergence_ratio_control', 3)} | "
             f"{e['convergence_ratio_control'] - e['convergence_ratio']:+.3f} | "
             f"{e['convergence_ratio_control'] - o['convergence_ratio_control']:+.3f} | "
-            f"{'—' if rho is None else f'{rho:.2f}'} | {u_text} | {starts_text} | {end_text} | "
+            f"{'—' if rho is None else f'{rho:.2f}'} | {u_text} | {starts_text} | {end_text} | {off_text} | "
             f"{e['train_seconds']:.0f} | {ef_text} |"
         )
     return "\n".join(lines) + "\n"

@@ -164,6 +164,10 @@ def _print_evaluation(result):
     if result.get("convergence_ratio_control") is not None:
         line += f", {fmt(result['convergence_ratio_control'], '.3f')} with the uncertainty-aware control"
     print(line)
+    if result.get("convergence_arrival") is not None:
+        before = result["convergence_arrival"]
+        after = 1.0 - result["convergence_ratio"] - before
+        print(f"  steps off the data, without control: {fmt(before, '.3f')} on the way to them, {fmt(after, '.3f')} after reaching them")
     if result.get("convergence_ratio_data_starts") is not None:
         print(f"  from the demonstrations' own starts (at rest): {fmt(result['convergence_ratio_data_starts'], '.3f')}")
     bad = result.get("reproductions_diverged", 0)

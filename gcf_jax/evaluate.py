@@ -164,6 +164,9 @@ def evaluate(
 
     **Returns:** a JSON-ready dict with keys `dtwd`, `dtwd_mean`, `dtwd_std`,
     `dtwd_normalised`, `dtwd_per_point`, `convergence_ratio`, `convergence_ratios`,
+    `convergence_arrival` (the grid rollouts' mean `gcf.metrics.arrival`: the fraction of
+    their steps spent on the way to the data; `1 - convergence_ratio - convergence_arrival`
+    is spent off the data after reaching them),
     `convergence_ratio_data_starts` (the same rollouts from `data_starts`: the
     demonstrations' first positions, at rest),
     `grid_rollouts_finite` (whether all are), `grid_rollouts_diverged` (how many are not:
@@ -197,11 +200,11 @@ def evaluate(
         ub = np.asarray(norm.denormalise_positions(b))
         dtw_user.append(metrics.dtwd(ua, ub))
         dtw_point.append(metrics.dtwd(ua, ub, per_point=True))
-    ratios, finite_each = _rollout_ratios(model, dataset, grid_starts(dataset, n=grid, margin=margin))
+    ratios, arrivals, finite_each = _rollout_ratios(model, dataset, grid_starts(dataset, n=grid, margin=margin))
     finite = bool(np.all(finite_each))
     # The same rollouts from where the demonstrations start (at rest): the grid's ratio
     # cannot be expected above what the model scores from the data's own starts.
-    data_ratios, _ = _rollout_ratios(model, dataset, data_starts(dataset))
+    data_ratios, _, _ = _rollout_ratios(model, dataset, data_starts(dataset))
     extra = {}
     if control is not False and not isinstance(model, GCF):
         # The same keys for every model; the controller needs GCF's latent system.
@@ -232,6 +235,7 @@ def evaluate(
         "dtwd_per_point_mean": float(np.mean(dtw_point)),
         "convergence_ratio": float(np.mean(ratios)),
         "convergence_ratios": [float(r) for r in ratios],
+        "convergence_arrival": float(np.mean(arrivals)),
         "convergence_ratio_data_starts": float(np.mean(data_ratios)),
         "grid_rollouts_finite": finite,
         "grid_rollouts_diverged": int(np.sum(~finite_each)),
@@ -247,18 +251,19 @@ def data_starts(dataset) -> np.ndarray:
     return start_state(first, dataset=dataset, units="normalised")
 
 
-def _rollout_ratios(model, dataset, starts) -> tuple[list[float], np.ndarray]:
-    """Convergence ratios of `evaluate`'s rollouts (no control) from `starts`, and whether
-    each rollout is finite."""
+def _rollout_ratios(model, dataset, starts) -> tuple[list[float], list[float], np.ndarray]:
+    """Convergence ratios and arrivals (`gcf.metrics.arrival`) of `evaluate`'s rollouts (no
+    control) from `starts`, and whether each rollout is finite."""
     ts = jnp.linspace(0.0, rollout_duration(dataset), GRID_STEPS)
     rollouts = np.asarray(predict_many(model, jnp.asarray(starts), ts))
     finite_each = np.all(np.isfinite(rollouts.reshape(len(rollouts), -1)), axis=1)
-    # A rollout that leaves the maps' domain converges nowhere: ratio 0, and it is counted.
-    ratios = [
-        metrics.convergence_ratio(r[:, : dataset.dim], dataset.positions) if ok else 0.0
-        for r, ok in zip(rollouts, finite_each)
-    ]
-    return ratios, finite_each
+    # A rollout that leaves the maps' domain converges nowhere: ratio 0, never arrives.
+    ratios, arrivals = [], []
+    for r, ok in zip(rollouts, finite_each):
+        q = r[:, : dataset.dim]
+        ratios.append(metrics.convergence_ratio(q, dataset.positions) if ok else 0.0)
+        arrivals.append(metrics.arrival(q, dataset.positions) if ok else 1.0)
+    return ratios, arrivals, finite_each
 
 
 def grid_finite(model: AbstractModel, dataset, *, n: int = 20, low: float = -1.0, high: float = 1.0) -> dict:

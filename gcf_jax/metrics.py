@@ -1,4 +1,4 @@
-"""Evaluation metrics: DTW distance, convergence ratio, work and control energy.
+"""Evaluation metrics: DTW distance, convergence ratio and arrival, work and control energy.
 
 All metrics take NumPy-compatible arrays and return Python floats; they are evaluation code,
 not part of any traced computation.
@@ -115,6 +115,29 @@ def convergence_ratio(
     gcf.metrics.convergence_ratio(rollout, dataset.positions)
     ```
     """
+    return float(np.mean(_near_data(trajectory, demos, eps)))
+
+
+def arrival(trajectory: ArrayLike, demos: Sequence[ArrayLike] | np.ndarray, *, eps: float = 0.02) -> float:
+    """Fraction of a rollout's time steps before its position first comes within `eps` of a
+    demonstration point (1 if it never does).
+
+    With `convergence_ratio` it splits the steps off the data in two: `arrival` of them on
+    the way to the data, `1 - convergence_ratio - arrival` after the rollout has reached
+    them and left the band again. Arguments as `convergence_ratio`'s.
+
+    **Returns:** a float in `[0, 1]`.
+
+    ```python
+    gcf.metrics.arrival(rollout, dataset.positions)
+    ```
+    """
+    near = _near_data(trajectory, demos, eps)
+    return float(np.argmax(near) / len(near)) if near.any() else 1.0
+
+
+def _near_data(trajectory: ArrayLike, demos: Sequence[ArrayLike] | np.ndarray, eps: float) -> np.ndarray:
+    """Whether each step of `trajectory` lies within `eps` of the nearest demonstration point."""
     if isinstance(demos, np.ndarray) and demos.ndim == 2:
         demos = [demos]
     if len(demos) == 0:
@@ -128,7 +151,7 @@ def convergence_ratio(
         raise ValueError(f"`eps` must be finite and > 0, got {eps}.")
     q = _positions(trajectory, d)
     dist, _ = cKDTree(points).query(q)
-    return float(np.mean(dist <= eps))
+    return dist <= eps
 
 
 def work(positions: ArrayLike, forces: ArrayLike) -> float:

@@ -340,7 +340,11 @@ def test_fit_and_reach_gives_means_and_spreads_over_seeds(bench):
     # Rows that record the ratio from the data's own starts show it beside the N = 1 model's.
     extra = {"convergence_ratio_data_starts": 0.75, "data_end_speed": 0.5}
     text = fit_and_reach.markdown({"lasa:Leaf_2": {"ensemble": {**one, **extra}, "single": {**one, **extra}}}, config)
-    assert "| 0.750, 0.750 | 0.50 | 100 |" in text
+    assert "| 0.750, 0.750 | 0.50 | — | 100 |" in text
+    # And the split of the steps off the data at the rollouts' arrival: 0.9 on it, 0.04 before.
+    extra["convergence_arrival"] = 0.04
+    text = fit_and_reach.markdown({"lasa:Leaf_2": {"ensemble": {**one, **extra}, "single": {**one, **extra}}}, config)
+    assert "| 0.750, 0.750 | 0.50 | 0.040 / 0.060 | 100 |" in text
 
 
 def test_fit_and_reach_measures_a_run_it_finds_without_training_it(bench, tmp_path, monkeypatch, capsys):

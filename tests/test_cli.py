@@ -59,6 +59,11 @@ def test_evaluate_json(run_dir, capsys):
     assert len(result["dtwd"]) == 8  # the damped oscillator's demonstrations
     assert np.isfinite(result["dtwd_mean"]) and 0.0 <= result["convergence_ratio"] <= 1.0
     assert 0.0 <= result["convergence_ratio_data_starts"] <= 1.0
+    assert 0.0 <= result["convergence_arrival"] <= 1.0 - result["convergence_ratio"] + 1e-12
+    # Read by a person: the steps off the data, split at the rollouts' arrival.
+    code, out, _ = gcf_cli(capsys, "evaluate", run_dir, "--grid", "3", "--no-control")
+    off = 1.0 - result["convergence_ratio"] - result["convergence_arrival"]
+    assert code == 0 and f"{result['convergence_arrival']:.3f} on the way to them, {off:.3f} after reaching them" in out
     # The paper's latent uncertainty instead of the position's: the same rollouts without control.
     code, out, _ = gcf_cli(capsys, "evaluate", run_dir, "--json", "--grid", "3", "--uncertainty", "latent")
     latent = json.loads(out.strip().splitlines()[-1])

@@ -50,6 +50,11 @@ def test_evaluate_with_and_without_control():
     rollouts = np.asarray(gcf.evaluate.predict_many(model, jnp.asarray(starts), ts))
     expected = np.mean([gcf.metrics.convergence_ratio(r[:, :d], dataset.positions) for r in rollouts])
     assert plain["convergence_ratio_data_starts"] == pytest.approx(expected)
+    # The grid's steps off the data, split at each rollout's arrival.
+    grid = np.asarray(gcf.evaluate.predict_many(model, jnp.asarray(gcf.evaluate.grid_starts(dataset, n=2)), ts))
+    arrivals = [gcf.metrics.arrival(r[:, :d], dataset.positions) for r in grid]
+    assert plain["convergence_arrival"] == pytest.approx(np.mean(arrivals))
+    assert 0.0 <= plain["convergence_arrival"] <= 1.0 - plain["convergence_ratio"] + 1e-12
 
 
 def test_uncertainty_map_ranks_distance():

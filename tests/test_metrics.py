@@ -65,6 +65,20 @@ def test_convergence_ratio():
         metrics.convergence_ratio(demos[0], demos, eps=0.0)
 
 
+def test_arrival_splits_the_steps_off_the_data():
+    t = np.linspace(0, 1, 40)
+    demos = [np.stack([t, t**2], 1)]
+    # 10 steps far away, 20 on the data, 10 off it again: arrival 0.25, ratio 0.5.
+    path = np.concatenate([demos[0][:10] + 10.0, demos[0][10:30], demos[0][30:] + 10.0])
+    assert metrics.arrival(path, demos) == 0.25
+    assert metrics.convergence_ratio(path, demos) == 0.5
+    assert 1.0 - metrics.convergence_ratio(path, demos) - metrics.arrival(path, demos) == 0.25
+    assert metrics.arrival(demos[0], demos) == 0.0
+    assert metrics.arrival(demos[0] + 10.0, demos) == 1.0
+    with pytest.raises(ValueError, match="eps"):
+        metrics.arrival(path, demos, eps=-1.0)
+
+
 def test_work_and_energy():
     q = np.linspace([0.0, 1.0, 2.0], [3.0, -1.0, 2.5], 17)
     f = np.array([0.5, 2.0, -1.0])

@@ -191,8 +191,7 @@ def markdown(results, config, seeds: int = 1) -> str:
         starts_text = f"{_pm(e, 'convergence_ratio_data_starts', 3)}, {_pm(o, 'convergence_ratio_data_starts', 3)}" if has else "—"
         end_text = f"{e['data_end_speed']:.2f}" if "data_end_speed" in e else "—"
         if "convergence_arrival" in e:
-            after = 1.0 - e["convergence_ratio"] - e["convergence_arrival"]
-            off_text = f"{e['convergence_arrival']:.3f} / {after:.3f}"
+            off_text = f"{e['convergence_arrival']:.3f} / {gcf.evaluate.after_arrival(e):.3f}"
         else:
             off_text = "—"
         lines.append(

@@ -165,8 +165,9 @@ def _print_evaluation(result):
         line += f", {fmt(result['convergence_ratio_control'], '.3f')} with the uncertainty-aware control"
     print(line)
     if result.get("convergence_arrival") is not None:
-        before = result["convergence_arrival"]
-        after = 1.0 - result["convergence_ratio"] - before
+        from .evaluate import after_arrival  # the CLI imports JAX's modules lazily
+
+        before, after = result["convergence_arrival"], after_arrival(result)
         print(f"  steps off the data, without control: {fmt(before, '.3f')} on the way to them, {fmt(after, '.3f')} after reaching them")
     if result.get("convergence_ratio_data_starts") is not None:
         print(f"  from the demonstrations' own starts (at rest): {fmt(result['convergence_ratio_data_starts'], '.3f')}")

@@ -244,6 +244,13 @@ def evaluate(
     }
 
 
+def after_arrival(result: dict) -> float:
+    """The share of the grid rollouts' steps off the data after they first reached them:
+    `1 - convergence_ratio - convergence_arrival` of an `evaluate` result (or of a row with
+    those two keys)."""
+    return 1.0 - result["convergence_ratio"] - result["convergence_arrival"]
+
+
 def data_starts(dataset) -> np.ndarray:
     """Start states at each demonstration's first position, at rest, with the action `s0`
     (`gcf.canonical.start_state`, normalised units): `(num_demonstrations, 2d+1)`."""

@@ -113,11 +113,20 @@ def rollout_duration(dataset) -> float:
 GRID_STEPS = 300  # samples of every grid rollout, over `rollout_duration`
 
 
+# The quantile of the controller's uncertainty on the data above which it is penalised
+# (`gcf.control.uncertainty_floor`), per measure. The position's at its median: at the 95th
+# percentile the rollouts' uncertainty stays under the floor off the data as well, and the
+# control does nothing (docs/guide.md, "Fit and reach"); `σ_z` at its 95th percentile: lower
+# floors pull the latent state towards rest.
+CONTROL_FLOOR_QUANTILE = {"position": 0.5, "latent": 0.95}
+
+
 def control_config(model: GCF, dataset, **changes) -> ControlConfig:
     """The uncertainty-aware controller that `evaluate` scores: `gcf.control.ControlConfig`'s
     default weights, penalising the uncertainty at the position a latent state decodes to
     (`uncertainty="position"`: `σ_x` on the start manifold, the uncertainty map's measure)
-    above the ensemble's level on its own demonstrations (`gcf.control.uncertainty_floor`),
+    above the ensemble's median level on its own demonstrations
+    (`gcf.control.uncertainty_floor` at `CONTROL_FLOOR_QUANTILE`),
     at the step of the grid rollouts, with a short horizon and two solver iterations per
     step so that a grid of rollouts takes about a minute on two cores. `changes` replace any
     field; the floor follows the measure unless `sigma_floor` is among them.
@@ -139,7 +148,11 @@ def control_config(model: GCF, dataset, **changes) -> ControlConfig:
         uncertainty=measure, start_action=data_start_action(dataset),
     )  # fmt: skip
     if "sigma_floor" not in changes:
-        fields["sigma_floor"] = uncertainty_floor(model, dataset, uncertainty=measure) if model.ensemble > 1 else 0.0
+        fields["sigma_floor"] = (
+            uncertainty_floor(model, dataset, quantile=CONTROL_FLOOR_QUANTILE[measure], uncertainty=measure)
+            if model.ensemble > 1
+            else 0.0
+        )
     return ControlConfig(**{**fields, **changes})
 
 

@@ -1,7 +1,7 @@
 """Generalisation of controlled rollouts from a grid of starts (paper Table 6).
 
-Rollouts from a `grid × grid` grid of starts over the data's bounding box (margin 0.1,
-`p = 0`, `s = 0`) on LASA Leaf_2, scored by the convergence ratio (eps 0.02, normalised
+Rollouts from a `grid × grid` grid of starts over the data's bounding box (margin 0.1, at
+rest with the data's initial action: `gcf.evaluate.grid_starts`) on LASA Leaf_2, scored by the convergence ratio (eps 0.02, normalised
 positions against the demonstrations), for three settings:
 
 - `ensemble + control`: the N = 5 ensemble with the uncertainty-aware control;

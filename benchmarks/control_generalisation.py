@@ -1,8 +1,9 @@
 """Generalisation of controlled rollouts from a grid of starts (paper Table 6).
 
 Rollouts from a `grid × grid` grid of starts over the data's bounding box (margin 0.1, at
-rest with the data's initial action: `gcf.evaluate.grid_starts`) on LASA Leaf_2, scored by the convergence ratio (eps 0.02, normalised
-positions against the demonstrations), for three settings:
+rest with the data's initial action: `gcf.evaluate.grid_starts`) on LASA Leaf_2, scored by
+the convergence ratio (eps 0.02, normalised positions against the demonstrations), for
+three settings:
 
 - `ensemble + control`: the N = 5 ensemble with the uncertainty-aware control;
 - `ensemble, no control`: the same latent flow with `u = 0`;

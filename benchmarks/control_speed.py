@@ -29,8 +29,9 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 def control_contrast(model, dataset, config, *, far=0.1):
     """Mean `|u|` of the first solve from demonstration states against grid starts (margin
-    0.1, at rest with the data's initial action) farther than `far` from every demonstration point (normalised). With
-    `config.sigma_floor` at the ensemble's level on the data, the first is near zero."""
+    0.1, at rest with the data's initial action) farther than `far` from every
+    demonstration point (normalised). With `config.sigma_floor` at the ensemble's level on
+    the data, the first is near zero."""
     from scipy.spatial import cKDTree
 
     from gcf_jax.evaluate import grid_starts

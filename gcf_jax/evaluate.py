@@ -125,8 +125,9 @@ def control_config(model: GCF, dataset, **changes) -> ControlConfig:
     """The uncertainty-aware controller that `evaluate` scores: `gcf.control.ControlConfig`'s
     default weights, penalising the uncertainty at the position a latent state decodes to
     (`uncertainty="position"`: `σ_x` on the start manifold, the uncertainty map's measure)
-    above the ensemble's median level on its own demonstrations
-    (`gcf.control.uncertainty_floor` at `CONTROL_FLOOR_QUANTILE`),
+    above a quantile of the ensemble's level on its own demonstrations
+    (`gcf.control.uncertainty_floor` at `CONTROL_FLOOR_QUANTILE`: the median for the
+    position, the 95th percentile for `σ_z`),
     at the step of the grid rollouts, with a short horizon and two solver iterations per
     step so that a grid of rollouts takes about a minute on two cores. `changes` replace any
     field; the floor follows the measure unless `sigma_floor` is among them.

@@ -3,15 +3,14 @@
 Rollouts from a `grid × grid` grid of starts over the data's bounding box (margin 0.1, at
 rest with the data's initial action: `gcf.evaluate.grid_starts`) on LASA Leaf_2, scored by
 the convergence ratio (eps 0.02, normalised positions against the demonstrations), for
-three settings:
+three settings of the default model (`gcf.recipes.configuration()`, N = 5):
 
-- `ensemble + control`: the N = 5 ensemble with the uncertainty-aware control;
+- `ensemble + control`: the ensemble with the controller that `gcf evaluate` scores
+  (`gcf.evaluate.control_config`: the uncertainty of the decoded position, above its
+  median on the demonstrations);
 - `ensemble, no control`: the same latent flow with `u = 0`;
-- `single member + control`: a one-member GCF made of member 0 (`σ_z ≡ 0`, so the control
-  vanishes: the paper's ablation point).
-
-The control penalises `σ_z` above the ensemble's own level on the training data
-(`gcf.control.uncertainty_floor`, its 95th percentile), so it acts off the data only.
+- `single member + control`: a one-member GCF made of member 0 (its uncertainty is zero,
+  so the control vanishes: the paper's ablation point, without retraining).
 
     python benchmarks/control_generalisation.py [--model DIR] [--grid 10] [--quick]
 
@@ -35,17 +34,6 @@ import gcf_jax as gcf  # noqa: E402
 from gcf_jax.recipes import configuration, default_run_dir, load_dataset, load_or_train  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-
-# Normalised time step of `gcf evaluate`'s grid rollouts (300 points over 1.5× the data).
-CONFIG = gcf.control.ControlConfig(
-    horizon=16, dt=0.0118, iterations=2, cost_stride=4, w_sigma=1.0, w_effort=0.005, lr=0.5
-)
-
-
-# The model the control examples share: the paper's Algorithm 2 with the latent term, whose
-# rollouts from off the data join the demonstrations more often (docs/guide.md).
-CONTROL_MODEL_CONFIG = configuration("algorithm2", epochs=300)
-
 
 def run(model, dataset, *, grid, config, steps=None):
     settings = {
@@ -78,8 +66,8 @@ def violin(results, path):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--model", default=str(default_run_dir("leaf2_algorithm2")),
-        help="a `gcf train` run (trained there if absent; default ./gcf_runs/leaf2_algorithm2)",
+        "--model", default=str(default_run_dir("leaf2")),
+        help="a `gcf train` run (trained there with the defaults if absent; default ./gcf_runs/leaf2)",
     )
     parser.add_argument("--grid", type=int, default=10)
     parser.add_argument("--quick", action="store_true", help="toy model and grid, for the tests")
@@ -94,7 +82,7 @@ def main(argv=None):
         model, _ = gcf.fit(model, dataset, gcf.TrainConfig(epochs=20, chunk=20, progress=False))
         grid, steps = 2, 20
     else:
-        model, dataset = load_or_train(args.model, config=CONTROL_MODEL_CONFIG)
+        model, dataset = load_or_train(args.model, config=configuration())
         grid, steps = args.grid, None
     out = pathlib.Path(args.out) if args.out else None
     json_path = (out or ROOT / "benchmarks" / "results") / "control_generalisation.json"
@@ -102,7 +90,7 @@ def main(argv=None):
     json_path.parent.mkdir(parents=True, exist_ok=True)
     png_path.parent.mkdir(parents=True, exist_ok=True)
 
-    config = dataclasses.replace(CONFIG, sigma_floor=gcf.control.uncertainty_floor(model, dataset))
+    config = gcf.evaluate.control_config(model, dataset)
     results = run(model, dataset, grid=grid, config=config, steps=steps)
     violin(results, png_path)
     summary = {

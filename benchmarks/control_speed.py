@@ -3,8 +3,10 @@
 One step = `gcf.control.receding_step`, the step `gcf.control.rollout` takes: one
 warm-started solve over a 2 s horizon at the data's sample time (LASA after ×4
 downsampling; 2 s of data time is converted to normalised time with the dataset's
-normaliser), applying the first control and shifting the plan. Target: under 50 ms, so a
-10 Hz controller has room.
+normaliser), applying the first control and shifting the plan. The model is the default
+one (`gcf.recipes.configuration()`), the cost the evaluated controller's
+(`gcf.evaluate.control_config`: the uncertainty of the decoded position above its median on
+the data) at that horizon and step. Target: under 50 ms, so a 10 Hz controller has room.
 
     python benchmarks/control_speed.py [--model DIR] [--iterations 1] [--stride 15]
 
@@ -30,8 +32,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 def control_contrast(model, dataset, config, *, far=0.1):
     """Mean `|u|` of the first solve from demonstration states against grid starts (margin
     0.1, at rest with the data's initial action) farther than `far` from every
-    demonstration point (normalised). With `config.sigma_floor` at the ensemble's level on
-    the data, the first is near zero."""
+    demonstration point (normalised): how much more the controller acts off the data."""
     from scipy.spatial import cKDTree
 
     from gcf_jax.evaluate import grid_starts
@@ -53,8 +54,8 @@ def control_contrast(model, dataset, config, *, far=0.1):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--model", default=str(default_run_dir("leaf2_algorithm2")),
-        help="a `gcf train` run (trained there with Algorithm 2, 300 epochs, if absent)",
+        "--model", default=str(default_run_dir("leaf2")),
+        help="a `gcf train` run (trained there with the defaults if absent; default ./gcf_runs/leaf2)",
     )
     parser.add_argument("--iterations", type=int, default=1)
     parser.add_argument("--stride", type=int, default=15)
@@ -62,13 +63,11 @@ def main(argv=None):
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "control_speed.json"))
     args = parser.parse_args(argv)
 
-    model, dataset = load_or_train(args.model, config=configuration("algorithm2", epochs=300))
+    model, dataset = load_or_train(args.model, config=configuration())
     dt = float(np.mean(np.diff(dataset.times[0])))
     horizon = int(round(float(dataset.normaliser.normalise_time(2.0)) / dt))
-    config = gcf.control.ControlConfig(
-        horizon=horizon, dt=dt, iterations=args.iterations, cost_stride=args.stride,
-        w_sigma=1.0, w_effort=0.005, lr=0.5,
-        sigma_floor=gcf.control.uncertainty_floor(model, dataset),
+    config = gcf.evaluate.control_config(
+        model, dataset, horizon=horizon, dt=dt, iterations=args.iterations, cost_stride=args.stride
     )
     start = jnp.asarray(dataset.states[0][0]) + jnp.array([0.1, 0.1, 0.0, 0.0, 0.0])
     z = model.encode_mean_normalised(start)
@@ -93,6 +92,7 @@ def main(argv=None):
         "dt_data_seconds": float(dataset.normaliser.denormalise_time(dt)),
         "iterations": args.iterations,
         "cost_stride": args.stride,
+        "uncertainty": config.uncertainty,
         "sigma_floor": config.sigma_floor,
         "ms_median": float(np.median(ms)),
         "ms_mean": float(ms.mean()),

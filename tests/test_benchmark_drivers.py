@@ -1,5 +1,5 @@
 """The experiment drivers of `benchmarks/` (`ablations.py`, `handwriting.py`, `quantum.py`,
-`gpu.sh`, `export_speed.py`, `interpretability.py`, `ef_official.py`, `safe_stop.py`, `scalability.py`, `trials_speed.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
+`gpu.sh`, `control_generalisation.py`, `export_speed.py`, `interpretability.py`, `ef_official.py`, `safe_stop.py`, `scalability.py`, `trials_speed.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
 ordering sentences say whether the paper's ordering holds."""
 
 import dataclasses
@@ -184,6 +184,20 @@ def test_export_speed_times_the_field_in_a_process_without_the_library(bench, tm
     # The loader asserts that gcf_jax stayed out of its process; pinned where Linux allows.
     times = export_speed.call_times(path, np.zeros(5, np.float32), 3, pin=export_speed.can_pin())
     assert times.shape == (3,) and np.all(times > 0)
+
+
+def test_quick_control_generalisation_scores_the_evaluated_controller(bench, tmp_path):
+    import control_generalisation
+
+    summary = control_generalisation.main(["--quick", "--out", str(tmp_path)])
+    record = json.loads((tmp_path / "control_generalisation.json").read_text())
+    assert (tmp_path / "control_violin.png").stat().st_size > 0
+    # The controller `gcf evaluate` scores: the position's uncertainty above its median.
+    assert record["config"]["uncertainty"] == "position" and record["config"]["sigma_floor"] > 0
+    for name in ("ensemble + control", "ensemble, no control", "single member + control"):
+        # The damped oscillator is one-dimensional: a grid of 2 is two starts.
+        assert len(record[name]["ratios"]) == 2 and 0.0 <= record[name]["mean"] <= 1.0
+    assert summary["ensemble"] == 2
 
 
 def test_quick_interpretability_run_recovers_a_hamiltonian(bench, tmp_path):

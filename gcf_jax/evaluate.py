@@ -120,6 +120,13 @@ GRID_STEPS = 300  # samples of every grid rollout, over `rollout_duration`
 # floors pull the latent state towards rest.
 CONTROL_FLOOR_QUANTILE = {"position": 0.5, "latent": 0.95}
 
+# The evaluated controller's bound on `|u|` (normalised latent units per unit time), below
+# the latent flow's own median speed on the data (1.5 on Leaf_2, 1.8 on GShape, 4.5 on DigiLeTs
+# `e`): with `ControlConfig`'s 10 the first solve from a state where `σ_x` is steep can
+# throw the latent state off the maps' domain, and the rollout jumps from there on (GShape's
+# worst grid start: 0.32 with a bound of 10, 0.74 with 1; docs/guide.md, "Fit and reach").
+CONTROL_U_MAX = 1.0
+
 
 def control_config(model: GCF, dataset, **changes) -> ControlConfig:
     """The uncertainty-aware controller that `evaluate` scores: `gcf.control.ControlConfig`'s
@@ -127,7 +134,7 @@ def control_config(model: GCF, dataset, **changes) -> ControlConfig:
     (`uncertainty="position"`: `σ_x` on the start manifold, the uncertainty map's measure)
     above a quantile of the ensemble's level on its own demonstrations
     (`gcf.control.uncertainty_floor` at `CONTROL_FLOOR_QUANTILE`: the median for the
-    position, the 95th percentile for `σ_z`),
+    position, the 95th percentile for `σ_z`), its norm bounded by `CONTROL_U_MAX`,
     at the step of the grid rollouts, with a short horizon and two solver iterations per
     step so that a grid of rollouts takes about a minute on two cores. `changes` replace any
     field; the floor follows the measure unless `sigma_floor` is among them.
@@ -146,7 +153,7 @@ def control_config(model: GCF, dataset, **changes) -> ControlConfig:
     measure = changes.get("uncertainty", "position")
     fields = dict(
         horizon=16, iterations=2, cost_stride=4, dt=rollout_duration(dataset) / (GRID_STEPS - 1),
-        uncertainty=measure, start_action=data_start_action(dataset),
+        uncertainty=measure, start_action=data_start_action(dataset), u_max=CONTROL_U_MAX,
     )  # fmt: skip
     if "sigma_floor" not in changes:
         fields["sigma_floor"] = (

@@ -167,6 +167,20 @@ def test_evaluations_controller_penalises_the_position_uncertainty(model, data):
     assert latent.sigma_floor == pytest.approx(gcf.control.uncertainty_floor(model, data))
 
 
+def test_evaluations_controller_bounds_the_control(model, data):
+    config = gcf.evaluate.control_config(model, data)
+    assert config.u_max == gcf.evaluate.CONTROL_U_MAX < gcf.control.ControlConfig().u_max
+    # A cost steep enough to saturate: every planned control stays within the bound, and
+    # the bound is what limits them (with a looser one they go beyond it).
+    steep = dataclasses.replace(config, w_sigma=1e6, sigma_floor=0.0)
+    z = model.encode_mean_normalised(jnp.asarray(data.states[0][10]))
+    plan, _ = gcf.control.solve(model, z, config=steep)
+    norms = np.linalg.norm(np.asarray(plan), axis=-1)
+    assert np.all(norms <= steep.u_max * (1 + 1e-5)) and norms.max() > 0.5 * steep.u_max
+    loose, _ = gcf.control.solve(model, z, config=dataclasses.replace(steep, u_max=100.0))
+    assert np.linalg.norm(np.asarray(loose), axis=-1).max() > steep.u_max
+
+
 def test_obstacle_energy_peaks_at_the_obstacle(model, data):
     centre = data.positions[0][20]
     obs = Obstacle.disc(model, centre, 0.05, num=16, samples=4, dataset=data, key=jr.key(1))

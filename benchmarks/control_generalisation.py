@@ -31,7 +31,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 import gcf_jax as gcf  # noqa: E402
-from gcf_jax.recipes import configuration, default_run_dir, load_dataset, load_or_train  # noqa: E402
+from gcf_jax.recipes import default_run_dir, load_dataset, load_or_train  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -82,7 +82,7 @@ def main(argv=None):
         model, _ = gcf.fit(model, dataset, gcf.TrainConfig(epochs=20, chunk=20, progress=False))
         grid, steps = 2, 20
     else:
-        model, dataset = load_or_train(args.model, config=configuration())
+        model, dataset = load_or_train(args.model)
         grid, steps = args.grid, None
     out = pathlib.Path(args.out) if args.out else None
     json_path = (out or ROOT / "benchmarks" / "results") / "control_generalisation.json"

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import gcf_jax as gcf
-from gcf_jax.recipes import configuration, default_run_dir, load_or_train
+from gcf_jax.recipes import default_run_dir, load_or_train
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -63,7 +63,7 @@ def main(argv=None):
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "control_speed.json"))
     args = parser.parse_args(argv)
 
-    model, dataset = load_or_train(args.model, config=configuration())
+    model, dataset = load_or_train(args.model)
     dt = float(np.mean(np.diff(dataset.times[0])))
     horizon = int(round(float(dataset.normaliser.normalise_time(2.0)) / dt))
     config = gcf.evaluate.control_config(

@@ -2,11 +2,12 @@
 full or `--quick` size, and where the DigiLeTs files are."""
 
 import dataclasses
+import json
 import os
 import pathlib
 
 import gcf_jax as gcf
-from gcf_jax.recipes import DEMO_MODEL, training
+from gcf_jax.recipes import DEMO_MODEL, load_run, run_differences, train_run, training
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # The DigiLeTs files are not bundled: `--digilets DIR`, `GCF_DIGILETS_DIR`, or this path.
@@ -39,3 +40,16 @@ def digilets_root(spec: str, directory: str) -> tuple[str | None, str | None]:
     if not pathlib.Path(directory).is_dir():
         return None, f"DigiLeTs not found at {directory}"
     return directory, None
+
+
+def trained_run(spec: str, run_dir, **kwargs) -> tuple:
+    """`gcf.recipes.train_run(spec, run_dir, **kwargs)`, unless `run_dir` already holds this
+    very run (`run_differences`: the same data, model, training and seed), which is then
+    loaded and measured, not retrained: `(model, dataset, history, seconds)`."""
+    run_dir = pathlib.Path(run_dir)
+    if (run_dir / "run.json").exists() and (run_dir / "history.json").exists() and not run_differences(run_dir, spec, **kwargs):
+        model, dataset = load_run(run_dir)
+        history = json.loads((run_dir / "history.json").read_text())
+        print(f"{spec}: measuring the run already in {run_dir} (trained in {history['seconds']:.0f} s)", flush=True)
+        return model, dataset, history, history["seconds"]
+    return train_run(spec, run_dir, **kwargs)

@@ -34,7 +34,6 @@ with a note, when it is absent.
 
 import argparse
 import dataclasses
-import json
 import numbers
 import pathlib
 import tempfile
@@ -43,10 +42,10 @@ import time
 import numpy as np
 
 import gcf_jax as gcf
-from gcf_jax.recipes import DEMO_MODEL, configuration, load_run, run_differences, train_run
+from gcf_jax.recipes import DEMO_MODEL, configuration
 
 from _results import earlier_rows, write_results
-from _runs import DIGILETS, digilets_root
+from _runs import DIGILETS, digilets_root, trained_run
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -62,15 +61,10 @@ DATASETS = ["lasa:Leaf_2", "lasa:Snake", "lasa:Spoon", "lasa:GShape", "digilets:
 
 
 def trained(spec, run_dir, *, config, ensemble, root, seed=0):
-    """The model of `run_dir` when it holds this very run (`run_differences`: the same data,
-    model, training and seed), else trained there: `(model, dataset, history, seconds)`."""
-    args = dict(config=dataclasses.replace(config, seed=seed), seed=seed, root=root, **{**DEMO_MODEL, "ensemble": ensemble})
-    if (run_dir / "run.json").exists() and (run_dir / "history.json").exists() and not run_differences(run_dir, spec, **args):
-        model, dataset = load_run(run_dir)
-        history = json.loads((run_dir / "history.json").read_text())
-        print(f"{spec}: measuring the run already in {run_dir} (trained in {history['seconds']:.0f} s)", flush=True)
-        return model, dataset, history, history["seconds"]
-    return train_run(spec, run_dir, **args)
+    """The run of the demo's model with `ensemble` members and `seed` in `run_dir`, reused
+    when it is already there (`_runs.trained_run`): `(model, dataset, history, seconds)`."""
+    config = dataclasses.replace(config, seed=seed)
+    return trained_run(spec, run_dir, config=config, seed=seed, root=root, **{**DEMO_MODEL, "ensemble": ensemble})
 
 
 def end_speed(dataset) -> float:

@@ -6,7 +6,8 @@ ratio from a grid of starts) of GCF, EF, NCDS and DHNN on LASA and DigiLeTs shap
         [--out benchmarks/results] [--quick]
 
 Every model is trained once per dataset by `gcf.fit` (`gcf.recipes.train_run`: GCF with the
-demo's model and training, each baseline with its authors' settings, `gcf.recipes.training`)
+demo's model and training, each baseline with its authors' settings, `gcf.recipes.training`;
+a run already in `--runs DIR` with the same settings is measured again, not retrained)
 and scored by `gcf.evaluate` from the same start states: DTWD of the reproduced
 demonstrations (data units), and the convergence ratio of rollouts from the 10 × 10 grid
 (starts at rest, s = s0), GCF also with its uncertainty-aware control. Writes
@@ -25,10 +26,9 @@ import tempfile
 import numpy as np
 
 import gcf_jax as gcf
-from gcf_jax.recipes import train_run
 
 from _results import earlier_rows, write_results
-from _runs import DIGILETS, config_of, digilets_root, model_fields
+from _runs import DIGILETS, config_of, digilets_root, model_fields, trained_run
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DATASETS = ("lasa:Leaf_2", "lasa:Snake", "digilets:l", "digilets:d", "digilets:e", "digilets:4")
@@ -45,7 +45,7 @@ PAPER = {
 
 def measure(spec, method, run_dir, *, epochs, root, quick) -> dict:
     config, fields = config_of(method, epochs, quick), model_fields(method, quick)
-    model, dataset, _, seconds = train_run(spec, run_dir, config=config, root=root, model=method, **fields)
+    model, dataset, _, seconds = trained_run(spec, run_dir, config=config, root=root, model=method, **fields)
     control = method == "gcf"
     result = gcf.evaluate.evaluate(model, dataset, grid=3 if quick else 10, control=control)
     return {
@@ -152,7 +152,7 @@ def main(argv=None):
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     parser.add_argument("--epochs", type=int, default=None, help="default: each method's own")
     parser.add_argument("--digilets", default=DIGILETS)
-    parser.add_argument("--runs", default=None, help="where to keep the trained runs (default: a temporary folder)")
+    parser.add_argument("--runs", default=None, help="where to keep the trained runs (default: a temporary folder); a run already there with the same settings is measured, not retrained")
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     parser.add_argument("--quick", action="store_true", help="Leaf_2, tiny models, 4 epochs: for the tests")
     args = parser.parse_args(argv)

@@ -98,14 +98,20 @@ def test_handwriting_orders_methods_against_the_paper(handwriting):
     assert "does not: ours is EF > NCDS > GCF" in handwriting.ordering(rows, "ratio", lower_better=False)
 
 
-def test_quick_handwriting_run_writes_both_tables_and_the_figure(handwriting, tmp_path):
-    results = handwriting.main(["--quick", "--methods", "gcf", "ef", "--out", str(tmp_path), "--runs", str(tmp_path / "runs")])
+def test_quick_handwriting_run_writes_both_tables_and_the_figure(handwriting, tmp_path, capsys):
+    argv = ["--quick", "--methods", "gcf", "ef", "--out", str(tmp_path), "--runs", str(tmp_path / "runs")]
+    results = handwriting.main(argv)
     rows = results["lasa:Leaf_2"]
     assert set(rows) == {"gcf", "ef"} and len(rows["gcf"]["ratios"]) == 9
     for name in ("handwriting", "generalisation"):
         assert (tmp_path / f"{name}.md").read_text().count("| lasa:Leaf_2 |") == 1
         assert json.loads((tmp_path / f"{name}.json").read_text())["results"]["lasa:Leaf_2"]["ef"]["method"] == "ef"
     assert (tmp_path / "generalisation.png").stat().st_size > 0
+    # The same runs again: measured, not retrained, to the same figures.
+    assert "measuring the run already in" not in capsys.readouterr().out
+    again = handwriting.main(argv)["lasa:Leaf_2"]
+    assert capsys.readouterr().out.count("measuring the run already in") == 2
+    assert again["ef"]["dtwd_mean"] == rows["ef"]["dtwd_mean"] and again["gcf"]["ratio"] == rows["gcf"]["ratio"]
 
 
 @pytest.fixture(scope="module")

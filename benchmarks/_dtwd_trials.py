@@ -19,7 +19,7 @@ import numpy as np
 
 import gcf_jax as gcf
 
-from _results import write_results
+from _results import earlier_rows, write_results
 from _runs import config_of, model_fields
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -169,13 +169,16 @@ def main(experiment: Experiment, doc: str, argv=None) -> dict:
     trials = args.trials or default_trials(args.quick)
     data = experiment.datasets(trials, args.quick)
     settings = {"trials": trials, "epochs": args.epochs, "seed": args.seed, "quick": args.quick}
-    rows = {}
+    # Methods measured before on the same trials keep their rows (`--methods ncds` redoes one).
+    earlier = earlier_rows(args.out, experiment.name, settings)
+    rows = {m: earlier[m] for m in experiment.methods if m in earlier and m not in args.methods}
     for method in args.methods:
         try:
             row = measure(method, data, epochs=args.epochs, quick=args.quick, devices=args.devices, seed=args.seed)
         except ValueError as err:  # recorded; the next method runs
             row = {"method": method, "failed": f"{type(err).__name__}: {err}"}
         rows[method] = row
+        rows = {m: rows[m] for m in experiment.methods if m in rows}  # the paper's order
         print(json.dumps(row), flush=True)
         if jax.process_index() == 0:  # after every method: a long run keeps what it measured
             write_results(args.out, experiment.name, settings, rows, markdown(experiment, rows, settings))

@@ -144,6 +144,14 @@ def test_quick_quantum_run_writes_both_files(quantum, tmp_path):
     assert record["settings"]["quick"] and set(record["results"]) == {"ncds", "mlp"}
     text = (tmp_path / "quantum.md").read_text()
     assert "| NCDS | 4 |" in text and "on quantum DTWD here" in text
+    # One method again on the same trials: the other keeps its row, the table its order.
+    again = quantum.main(["--quick", "--methods", "mlp", "--epochs", "4", "--out", str(tmp_path)])
+    assert list(again) == ["mlp"]  # other epochs: other settings, so no earlier rows
+    rows = quantum.main(["--quick", "--methods", "ncds", "--out", str(tmp_path)])
+    assert list(rows) == ["ncds"]
+    quantum.main(["--quick", "--methods", "ncds", "mlp", "--out", str(tmp_path)])
+    kept = quantum.main(["--quick", "--methods", "ncds", "--out", str(tmp_path)])
+    assert list(kept) == ["ncds", "mlp"] and kept["mlp"]["dtwd_per_trial"] == record["results"]["mlp"]["dtwd_per_trial"]
 
 
 def test_gpu_script_runs_every_experiment_driver():

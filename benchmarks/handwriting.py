@@ -80,8 +80,13 @@ def ordering(rows: dict, key: str, lower_better: bool) -> str:
     return f"{theirs} (paper, LASA): {'holds' if got == expected else 'does not: ours is ' + ours}."
 
 
+def columns(results: dict) -> list:
+    """The methods measured on any dataset of `results`, in the paper's order."""
+    return [m for m in METHODS if any(m in rows for rows in results.values())]
+
+
 def markdown(results: dict, *, key: str, settings: dict) -> str:
-    dtwd = key == "dtwd_mean"
+    dtwd, methods = key == "dtwd_mean", columns(results)
     title = "Handwriting: reconstruction (DTWD)" if dtwd else "Handwriting: generalisation (convergence ratio)"
     what = (
         "DTWD of the reproduced demonstrations, mean ± std over them, data units"
@@ -94,15 +99,15 @@ def markdown(results: dict, *, key: str, settings: dict) -> str:
         f"`python benchmarks/handwriting.py{' --quick' if settings['quick'] else ''}`: each method "
         f"trained once per dataset with its own defaults; {what}.",
         "",
-        "| dataset | " + " | ".join(NAMES[m] for m in settings["methods"]) + " |",
-        "|---|" + "---|" * len(settings["methods"]),
+        "| dataset | " + " | ".join(NAMES[m] for m in methods) + " |",
+        "|---|" + "---|" * len(methods),
     ]
     for spec, rows in results.items():
         if "skipped" in rows:
-            lines.append(f"| {spec} | skipped: {rows['skipped']} |" + " |" * (len(settings["methods"]) - 1))
+            lines.append(f"| {spec} | skipped: {rows['skipped']} |" + " |" * (len(methods) - 1))
             continue
         cells = []
-        for m in settings["methods"]:
+        for m in methods:
             r = rows.get(m)
             if r is None:
                 cells.append("—")
@@ -158,15 +163,16 @@ def main(argv=None):
     args = parser.parse_args(argv)
     specs = args.datasets or (["lasa:Leaf_2"] if args.quick else list(DATASETS))
     runs = pathlib.Path(args.runs or tempfile.mkdtemp(prefix="handwriting_"))
-    settings = {"methods": list(args.methods), "epochs": args.epochs, "quick": args.quick}
-    # Datasets measured before with the same settings keep their rows; these are redone.
-    results = {k: v for k, v in earlier_rows(args.out, "handwriting", settings).items() if k not in specs}
+    settings = {"epochs": args.epochs, "quick": args.quick}
+    # Rows measured before with the same settings are kept: other datasets', and on these
+    # datasets the methods not among `--methods` (`--methods ncds` redoes one method).
+    results = earlier_rows(args.out, "handwriting", settings)
     out = pathlib.Path(args.out)
 
     def write(say=False):
         for name, key in (("handwriting", "dtwd_mean"), ("generalisation", "ratio")):
             write_results(out, name, settings, results, markdown(results, key=key, settings=settings), say=say)
-        violin(results, out / "generalisation.png", args.methods)
+        violin(results, out / "generalisation.png", columns(results))
 
     for spec in specs:
         root, why = digilets_root(spec, args.digilets)
@@ -174,7 +180,8 @@ def main(argv=None):
             results[spec] = {"skipped": why}
             print(f"{spec}: skipped, {why}", flush=True)
             continue
-        results[spec] = {}
+        kept = {m: r for m, r in results.get(spec, {}).items() if m in METHODS and m not in args.methods}
+        results[spec] = kept
         for method in args.methods:
             run_dir = runs / f"{spec.replace(':', '_')}_{method}"
             try:
@@ -182,6 +189,7 @@ def main(argv=None):
             except ValueError as err:  # recorded; the next method runs
                 row = {"method": method, "failed": f"{type(err).__name__}: {err}"}
             results[spec][method] = row
+            results[spec] = {m: results[spec][m] for m in METHODS if m in results[spec]}  # the paper's order
             print(json.dumps({"dataset": spec, **{k: v for k, v in row.items() if k not in ("ratios", "convergence_ratios")}}), flush=True)
             write()  # after every model: a long run keeps what it measured
     write(say=True)

@@ -112,6 +112,10 @@ def test_quick_handwriting_run_writes_both_tables_and_the_figure(handwriting, tm
     again = handwriting.main(argv)["lasa:Leaf_2"]
     assert capsys.readouterr().out.count("measuring the run already in") == 2
     assert again["ef"]["dtwd_mean"] == rows["ef"]["dtwd_mean"] and again["gcf"]["ratio"] == rows["gcf"]["ratio"]
+    # One method redone: the other's row on the same dataset is kept, in the paper's order.
+    one = handwriting.main([*argv[:2], "ef", *argv[4:]])["lasa:Leaf_2"]
+    assert list(one) == ["gcf", "ef"] and one["gcf"] == json.loads(json.dumps(rows["gcf"]))
+    assert "| GCF | EF |" in (tmp_path / "handwriting.md").read_text()
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ DIGILETS = os.environ.get("GCF_DIGILETS_DIR", str(ROOT.parent / "shared" / "data
 # Tiny models for `--quick`: seconds to compile; otherwise each method's defaults.
 QUICK_FIELDS = {
     "gcf": dict(ensemble=2, num_flows=2, features=8), "dhnn": dict(width=8), "hnn": dict(width=8),
-    "ef": dict(num_layers=2, features=8, speed_width=8), "ncds": dict(width=8), "mlp": dict(width=8),
+    "ef": dict(num_layers=2, features=8, speed_width=8), "ncds": dict(width=8, flow_width=8), "mlp": dict(width=8),
 }  # fmt: skip
 
 

@@ -50,8 +50,9 @@ the steps are FlowJAX's `Permute`, chained by its `Chain`. Where we differ:
   `set_x_eq` does nothing, so their rollouts end at `φ⁻¹(0)`, wherever that is; we
   integrate from `φ(g)`, as their ELCD (`models/elcd.py: ELCD_Transform`) does with
   `z_eq = φ(x_eq)`, so that rollouts end at the goal.
-- `ẋ = J_φ(x)⁻¹ f(φ(x))` is computed with `jax.jacfwd` of `φ` and a linear solve; they
-  get the same matrix as the Jacobian of `φ⁻¹` at `φ(x)`.
+- `ẋ = J_φ(x)⁻¹ f(φ(x))` uses the Jacobian of `φ⁻¹` at `φ(x)`, as the authors' does, here
+  as one Jacobian-vector product through the exact inverse: one tangent where `jax.jacfwd`
+  of `φ` and a linear solve would push `d` (32 on the spring mesh).
 - The coupling, its network and the LU map are ours (`SplineCoupling`, `ResidualNet`,
   `LULinear`), written on FlowJAX's `AbstractBijection` after nflows, which the authors
   use. FlowJAX's own `Coupling` keeps a fresh closure in each instance, so two identically
@@ -493,18 +494,10 @@ class NCDS(AbstractFieldModel):
         pulled back; `f(q)` itself without a flow."""
         if self.flow is None:
             return self.latent_field(q)
-        # One forward-mode pass gives φ(q) and its Jacobian (d tangents; d is small).
-        z, J = _value_and_jacfwd(self.flow.transform, q)
-        return jnp.linalg.solve(J, self.latent_field(z))
-
-
-def _value_and_jacfwd(f, x):
-    def twice(x):
-        y = f(x)
-        return y, y
-
-    J, value = jax.jacfwd(twice, has_aux=True)(x)
-    return value, J
+        # J_φ(q)⁻¹ = J_{φ⁻¹}(φ(q)): one tangent through the exact inverse (`φ` is a bijection
+        # of R^d) instead of the d tangents of J_φ and a solve.
+        z = self.flow.transform(q)
+        return jax.jvp(self.flow.inverse, (z,), (self.latent_field(z),))[1]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -148,6 +148,34 @@ def latent_actions(model, dataset) -> dict:
     return out
 
 
+def own_flow(r, goal, pos_scale: float) -> dict:
+    """Where the safe model's own latent flow (`stop=None`, no budget) takes its reference:
+    the trained `H_C` flow, which every stop of the safe model can only slow down."""
+    speed = r.reference_speed()
+    z = np.asarray(r.latents)
+    d = len(goal)
+    return {
+        "final_distance": float(np.linalg.norm(np.asarray(r.reference[-1]) - goal)),
+        "final_distance_mm": float(np.linalg.norm(np.asarray(r.reference[-1]) - goal) / pos_scale),
+        "reference_rest_time": first_time(np.asarray(r.times)[1:], speed < REST * speed.max()),
+        "latent_start_action": float(z[0, -1]), "latent_final_action": float(z[-1, -1]),
+        # How far the latent state has come towards its equilibrium (q, p) = 0.
+        "latent_distance_left": float(np.linalg.norm(z[-1, : 2 * d]) / np.linalg.norm(z[0, : 2 * d])),
+    }  # fmt: skip
+
+
+def own_flow_sentence(settings) -> str:
+    o = settings["safe_own_flow"]
+    rest = "" if o["reference_rest_time"] is None else f", at rest from t = {o['reference_rest_time']:.2f}"
+    return (
+        f"The safe model's own latent flow (`stop=None`, no budget) ends {o['final_distance']:.3f} "
+        f"({o['final_distance_mm']:.1f} mm) from the goal{rest}: its latent action falls from "
+        f"{o['latent_start_action']:.3f} to {o['latent_final_action']:.3f} and its latent state keeps "
+        f"{o['latent_distance_left']:.0%} of its start's distance to H_C's equilibrium (near it, "
+        "ṡ ≈ -s³ and the flow runs at the clock s², so it converges only as a power of time)."
+    )
+
+
 def ordering(rows) -> str:
     """One sentence: does the paper's ordering hold here?"""
     b0, b1, c0, c1 = (rows[f"{v} {load}"] for v in ("H_B", "H_C") for load in ("unloaded", "loaded"))
@@ -263,6 +291,8 @@ def markdown(rows, settings) -> str:
         "",
         f"Models ({models}). {ordering(rows)} {travel_sentence(rows)} {rest_sentence(rows)} {proxy_sentence(rows)}",
         "",
+        own_flow_sentence(settings),
+        "",
         "Where the safe model's map sends the ambient action, along the first demonstration: its own "
         f"action to latent {span('data')}; the start's, {where['start']['ambient']:.3g}, to {span('start')}; "
         f"0 to {span('zero')}. The start encodes to latent action {where['start_latent']:.4f}, the full "
@@ -314,6 +344,7 @@ def main(argv=None):
         "dt": DT, "kp": KP, "kd": KD, "drag": args.drag, "budgets": budgets, "eps": EPS, "rest": REST,
         "start": np.asarray(x0).tolist(), "goal": goal.tolist(), "models": infos,
         "safe_latent_action": latent_actions(models["safe"], dataset),
+        "safe_own_flow": own_flow(track("safe", None, 0.0, None), goal, pos_scale),
     }  # fmt: skip
     rows = {}
     for label, latent, stop in VARIANTS:
@@ -326,7 +357,7 @@ def main(argv=None):
                   f"at rest from {fmt(row['reference_rest_time'], '.2f')}  latent s {row['final_latent_action']:.4f}",
                   flush=True)  # fmt: skip
     write_results(args.out, "safe_stop", settings, rows, markdown(rows, settings), say=True)
-    print(ordering(rows), travel_sentence(rows), rest_sentence(rows), proxy_sentence(rows))
+    print(ordering(rows), travel_sentence(rows), rest_sentence(rows), proxy_sentence(rows), own_flow_sentence(settings))
     return rows
 
 

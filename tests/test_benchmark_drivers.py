@@ -307,6 +307,10 @@ def test_quick_safe_stop_run_writes_both_files(safe_stop, tmp_path):
     text = (tmp_path / "safe_stop.md").read_text()
     assert "| H_C | loaded |" in text and "| H_C proxy | unloaded |" in text
     assert "The paper's ordering" in text and ("holds." in text or "does not: " in text)
+    # The safe model's own flow: where every stop of it can at most get to.
+    own = settings["safe_own_flow"]
+    assert own["latent_final_action"] < own["latent_start_action"] and 0 < own["latent_distance_left"] < 1
+    assert "The safe model's own latent flow (`stop=None`, no budget) ends" in text
 
 
 def test_quick_scalability_run_times_both_sweeps(bench, tmp_path):

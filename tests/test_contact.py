@@ -47,6 +47,21 @@ def test_hamiltonian_values():
     assert hams.safe(x) == 3.0 * 0.25
 
 
+def test_safe_latent_converges_as_a_power_of_time(x64):
+    # Near its equilibrium H_C's flow is H_B's at the clock s², while sdot = -s³: s² =
+    # s0² / (1 + 2 s0² t), the latent time τ = ½ ln(1 + 2 s0² t), and q follows
+    # q'' + 3 q' + q = 0 in τ, so |q| falls like (1 + 2 s0² t)^(-0.19). This is why a safe
+    # model's reference comes to rest short of the goal (benchmarks/safe_stop.py).
+    s0, q0, dt, n = 0.5, 1e-3, 0.05, 4000
+    zs = np.asarray(gcf.latent_rollout(hams.safe, jnp.array([q0, 0.0, 0.0, 0.0, s0]), jnp.full(n, dt)))
+    x = 1 + 2 * s0**2 * dt * np.arange(n + 1)
+    l1, l2 = (-3 + 5**0.5) / 2, (-3 - 5**0.5) / 2  # the roots of λ² + 3λ + 1
+    q = q0 * (l2 * x ** (l1 / 2) - l1 * x ** (l2 / 2)) / (l2 - l1)
+    np.testing.assert_allclose(zs[:, -1], s0 / np.sqrt(x), rtol=1e-5)
+    np.testing.assert_allclose(zs[:, 0], q, rtol=1e-5)
+    assert zs[-1, 0] > 0.45 * q0  # after 200 time units, still half way
+
+
 def _euler_flow_map(H, dt):
     # One explicit Euler step of a contact vector field: not a contactomorphism.
     f = gcf.contact_vector_field(H)

@@ -22,6 +22,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.random as jr
+import numpy as np
 import optax
 from jaxtyping import Array
 
@@ -155,6 +156,16 @@ class TrainConfig(LossWeights):
         for name, value in checked.items():
             object.__setattr__(self, name, value)
         super().__post_init__()
+
+    def rate_at(self, epochs) -> np.ndarray:
+        """The learning rate `make_optimizer`'s schedule gives the step of each epoch in
+        `epochs` (an array of ints), before the plateau rule scales it: `lr`, or the half
+        cosine from `lr` to `lr_final` (`optax.cosine_decay_schedule`)."""
+        epochs = np.asarray(epochs)
+        if self.lr_final is None:
+            return np.full(epochs.shape, self.lr)
+        frac = np.minimum(epochs, max(self.epochs, 1)) / max(self.epochs, 1)
+        return self.lr_final + (self.lr - self.lr_final) * 0.5 * (1.0 + np.cos(np.pi * frac))
 
     def horizon_at(self, epoch: int, length: int) -> int:
         """The shooting horizon (in steps) used at `epoch` for trajectories of `length`."""
@@ -468,12 +479,13 @@ def fit(
                 values, ok, scale = values[:run], ok[:run], scale[:run]
                 history["loss"] += [float(v) for v in values]
                 history["skipped"] += [bool(not v) for v in ok]
-                history["lr"] += [float(config.lr * s) for s in scale]
+                rates = config.rate_at(np.arange(epoch, epoch + run)) * scale
+                history["lr"] += [float(r) for r in rates]
                 history["time"].append(time.perf_counter() - t0)
                 history["epoch"].append(epoch + run)
                 previous, epoch = epoch, epoch + run
                 bar.update(run)
-                bar.set_postfix(loss=f"{values[-1]:.3g}", lr=f"{config.lr * scale[-1]:.2g}")
+                bar.set_postfix(loss=f"{values[-1]:.3g}", lr=f"{rates[-1]:.2g}")
                 history["best_epoch"] = int(state.best_epoch)
                 if callback is not None:
                     callback(current(), history)

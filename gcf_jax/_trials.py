@@ -270,7 +270,7 @@ def fit_trials(
             values, ok, scale = _to_host(out)
             pieces["loss"].append(values[:, :run].astype(float))
             pieces["skipped"].append(~ok[:, :run])
-            pieces["lr"].append(config.lr * scale[:, :run].astype(float))
+            pieces["lr"].append(config.rate_at(np.arange(epoch, epoch + run)) * scale[:, :run].astype(float))
             epoch += run
             history["time"].append(time.perf_counter() - t0)
             history["epoch"].append(epoch)

@@ -73,6 +73,16 @@ def test_fit_with_all_decoders_keeps_the_best(data):
         gcf.TrainConfig(decoders="mixed")
 
 
+def test_history_records_the_scheduled_rate(data):
+    # What `fit` reports as each epoch's rate is the schedule's (the plateau rule does not
+    # bind in 12 epochs), not the starting rate.
+    model = gcf.GCF(2, key=jr.key(1), **TOY)
+    config = gcf.TrainConfig(epochs=12, chunk=5, lr=1e-2, lr_final=1e-4, progress=False)
+    _, history = gcf.fit(model, data, config)
+    np.testing.assert_allclose(history["lr"], config.rate_at(np.arange(12)), rtol=1e-6)
+    assert history["lr"][0] == 1e-2 and history["lr"][-1] < 0.03 * history["lr"][0]
+
+
 def test_exact_epoch_count_with_partial_chunk(data):
     model = gcf.GCF(2, key=jr.key(1), **TOY)
     _, history = gcf.fit(model, data, gcf.TrainConfig(epochs=30, chunk=20, progress=False))
@@ -125,6 +135,7 @@ def test_lr_final_decays_the_rate_along_a_cosine():
     k = np.arange(epochs + 1)
     want = 1e-3 + (1e-2 - 1e-3) * 0.5 * (1 + np.cos(np.pi * np.minimum(k, epochs) / epochs))
     np.testing.assert_allclose(steps, want, rtol=1e-4)
+    np.testing.assert_allclose(config.rate_at(k), want, rtol=1e-12)
     # Without `lr_final` the rate is constant, and runs of any length share one optimizer.
     constant = gcf.TrainConfig(epochs=epochs, lr=1e-2, l2=0.0, clip=1e9)
     assert gcf.make_optimizer(constant) is gcf.make_optimizer(dataclasses.replace(constant, epochs=7))

@@ -76,8 +76,9 @@ rule; here 5 Gauss–Legendre nodes (exact for polynomials of degree 9). Trainin
 `lasa_demo.ipynb` trains ELCD (the same flow and loader; it has no NCDS run) by Adam at
 1e-3, no weight decay, on the mean squared velocity error, 100 epochs of minibatches of 100
 pairs over 3 LASA demonstrations, about 3000 steps; we take that for NCDS, NCDS's own
-paper regressing velocities by Adam too. `fit` is full batch: the same 3000 steps, at 1e-2,
-where 1e-3 leaves the flow unfitted (`NCDS.training` has the figures).
+paper regressing velocities by Adam too. `fit` is full batch: the same 3000 steps, from
+1e-2, where 1e-3 leaves the flow unfitted, falling to 1e-4 along a half cosine, where a
+constant 1e-2 jumps out of its fit (`NCDS.training` has the figures).
 
 The goal is part of the model, a non-trained leaf (`gcf.nn.Frozen`) saved with it. It
 defaults to the origin: the library's recorded datasets (LASA, DigiLeTs)
@@ -445,8 +446,13 @@ class NCDS(AbstractFieldModel):
     # `fit` is full batch, so the same number of steps. At their rate 3000 full-batch
     # steps leave the flow far from fitted: on LASA Leaf_2 (seed 0, default config) DTWD
     # 1841 mm and convergence ratio 0.32 at 1e-3 (the loss still falling), 559 mm and 0.63
-    # at 3e-3, 228 mm and 0.80 at 1e-2 (seed 1: 222 mm, 0.44); hence 1e-2.
-    training: ClassVar[dict] = authors_training(epochs=3000, lr=1e-2, l2=0.0)
+    # at 3e-3, 228 mm and 0.80 at 1e-2 (seed 1: 222 mm, 0.44); hence 1e-2. At a constant
+    # 1e-2 the full-batch loss jumps out of where it was going and does not come back: on
+    # Snake its best was 0.043 at step 580 and the fit 2408 mm, on DigiLeTs `e` 31.8, where
+    # the rate falling along a half cosine to 1e-4 gives 366 mm and 27.8 (best loss 0.012
+    # and 0.019) and leaves Leaf_2 at 228 mm (256 at the constant rate); 3e-3 constant gives
+    # 771 mm and 28.1. Hence the decay.
+    training: ClassVar[dict] = {**authors_training(epochs=3000, lr=1e-2, l2=0.0), "lr_final": 1e-4}
 
     def __init__(
         self, d, *, config=None, normaliser=None, goal=None, key: PRNGKeyArray, **kwargs

@@ -275,7 +275,7 @@ def fit_trials(
             history["time"].append(time.perf_counter() - t0)
             history["epoch"].append(epoch)
             bar.update(run)
-            bar.set_postfix(loss=f"{np.mean(values[:, run - 1]):.3g}")
+            bar.set_postfix(loss=f"{np.mean(values[:, run - 1]):.3g}", lr=f"{np.mean(pieces['lr'][-1][:, -1]):.2g}")
     finally:
         bar.close()
     history.update({name: np.concatenate(parts, axis=1) for name, parts in pieces.items()})

@@ -160,12 +160,13 @@ class TrainConfig(LossWeights):
     def rate_at(self, epochs) -> np.ndarray:
         """The learning rate `make_optimizer`'s schedule gives the step of each epoch in
         `epochs` (an array of ints), before the plateau rule scales it: `lr`, or the half
-        cosine from `lr` to `lr_final` (`optax.cosine_decay_schedule`)."""
+        cosine from `lr` to `lr_final` (`optax.cosine_decay_schedule`, evaluated as the
+        optimizer evaluates it, in JAX's default float)."""
         epochs = np.asarray(epochs)
         if self.lr_final is None:
             return np.full(epochs.shape, self.lr)
-        frac = np.minimum(epochs, max(self.epochs, 1)) / max(self.epochs, 1)
-        return self.lr_final + (self.lr - self.lr_final) * 0.5 * (1.0 + np.cos(np.pi * frac))
+        # The optimizer's own schedule, evaluated on the host: one formula for both.
+        return np.asarray(_rate_schedule(self.lr, self.lr_final, self.epochs)(epochs), float)
 
     def horizon_at(self, epoch: int, length: int) -> int:
         """The shooting horizon (in steps) used at `epoch` for trajectories of `length`."""
@@ -179,10 +180,15 @@ class TrainConfig(LossWeights):
         return int(round(start * (final / start) ** frac))
 
 
+def _rate_schedule(lr, lr_final, epochs):
+    """The half cosine from `lr` to `lr_final` over `epochs` steps."""
+    return optax.cosine_decay_schedule(lr, max(epochs, 1), alpha=lr_final / lr)
+
+
 @functools.lru_cache(maxsize=None)
 def _cached_optimizer(lr, lr_final, epochs, clip, l2, plateau_factor, plateau_patience):
     if lr_final is not None:  # the epoch count sets the schedule's length
-        lr = optax.cosine_decay_schedule(lr, max(epochs, 1), alpha=lr_final / lr)
+        lr = _rate_schedule(lr, lr_final, epochs)
     return optax.chain(
         optax.add_decayed_weights(l2),
         optax.clip_by_global_norm(clip),

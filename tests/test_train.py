@@ -80,7 +80,8 @@ def test_history_records_the_scheduled_rate(data):
     config = gcf.TrainConfig(epochs=12, chunk=5, lr=1e-2, lr_final=1e-4, progress=False)
     _, history = gcf.fit(model, data, config)
     np.testing.assert_allclose(history["lr"], config.rate_at(np.arange(12)), rtol=1e-6)
-    assert history["lr"][0] == 1e-2 and history["lr"][-1] < 0.03 * history["lr"][0]
+    # The optimizer's own schedule, in its float32.
+    assert np.isclose(history["lr"][0], 1e-2, rtol=1e-6) and history["lr"][-1] < 0.03 * history["lr"][0]
 
 
 def test_exact_epoch_count_with_partial_chunk(data):
@@ -135,7 +136,7 @@ def test_lr_final_decays_the_rate_along_a_cosine():
     k = np.arange(epochs + 1)
     want = 1e-3 + (1e-2 - 1e-3) * 0.5 * (1 + np.cos(np.pi * np.minimum(k, epochs) / epochs))
     np.testing.assert_allclose(steps, want, rtol=1e-4)
-    np.testing.assert_allclose(config.rate_at(k), want, rtol=1e-12)
+    np.testing.assert_allclose(config.rate_at(k), want, rtol=1e-6)
     # Without `lr_final` the rate is constant, and runs of any length share one optimizer.
     constant = gcf.TrainConfig(epochs=epochs, lr=1e-2, l2=0.0, clip=1e9)
     assert gcf.make_optimizer(constant) is gcf.make_optimizer(dataclasses.replace(constant, epochs=7))

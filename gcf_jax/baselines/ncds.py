@@ -131,8 +131,12 @@ class NCDSConfig(ModelConfig):
       (normalised units; 2.0). The authors' tail bound is 10 on positions divided by
       their standard deviation; the library's positions are scaled into `[-0.5, 0.5]`,
       where LASA Leaf_2's standard deviations are 0.22 and 0.16, so their 10 is about 2
-      here. On Leaf_2 with `NCDS.training` (seed 0) the DTWD is 228 mm at 2.0, 882 mm at
+      here. On Leaf_2 (seed 0, at a constant 1e-2) the DTWD is 228 mm at 2.0, 882 mm at
       1.0, 3426 mm at 4.0 and 7687 mm at 10, where the data lie in two of the 10 bins.
+      With `NCDS.training`'s decaying rate 2.0 still fits best of 1, 1.5, 2 and 4 on
+      Leaf_2 (413, 308, 228 mm), Snake (403, 456, 366, 1881 mm) and DigiLeTs `e` (32.5,
+      29.3, 27.8, 37.3); the convergence ratio follows no order in the interval (Snake
+      0.84, 0.23, 0.21, 0.47).
     - `flow_width`, `flow_depth`: hidden units (30) and residual blocks (2) of each
       coupling's network.
 

@@ -270,12 +270,13 @@ def fit_trials(
             values, ok, scale = _to_host(out)
             pieces["loss"].append(values[:, :run].astype(float))
             pieces["skipped"].append(~ok[:, :run])
-            pieces["lr"].append(config.rate_at(np.arange(epoch, epoch + run)) * scale[:, :run].astype(float))
+            rates = config.rate_at(np.arange(epoch, epoch + run)) * scale[:, :run].astype(float)
+            pieces["lr"].append(rates)
             epoch += run
             history["time"].append(time.perf_counter() - t0)
             history["epoch"].append(epoch)
             bar.update(run)
-            bar.set_postfix(loss=f"{np.mean(values[:, run - 1]):.3g}", lr=f"{np.mean(pieces['lr'][-1][:, -1]):.2g}")
+            bar.set_postfix(loss=f"{np.mean(values[:, run - 1]):.3g}", lr=f"{np.mean(rates[:, -1]):.2g}")
     finally:
         bar.close()
     history.update({name: np.concatenate(parts, axis=1) for name, parts in pieces.items()})

@@ -179,17 +179,19 @@ def reinit_linear(
     return eqx.tree_at(lambda m: m.layers, mlp, tuple(layers))
 
 
-def authors_training(*, epochs: int, lr: float, l2: float) -> dict:
+def authors_training(*, epochs: int, lr: float, l2: float, lr_final: float | None = None) -> dict:
     """A baseline's `training` (`gcf.TrainConfig` fields) from its authors' Adam run: full
     batch for `epochs` steps at the constant rate `lr` with L2 weight decay `l2` (PyTorch's
     `Adam(weight_decay=...)` adds `l2 · θ` to the gradient, as `TrainConfig.l2` does).
 
     None of the three clips gradients or decays the learning rate: `clip` is set where it
     never binds (`TrainConfig` needs a finite one) and the plateau patience past any run.
+    `lr_final` departs from the authors where their constant rate was measured not to
+    settle in full batch (NCDS): the rate then falls to it along a half cosine.
     """
     return dict(
-        epochs=epochs, lr=lr, l2=l2, clip=1e6, plateau_patience=1_000_000, max_loss=math.inf,
-        keep_best=True, chunk=50,
+        epochs=epochs, lr=lr, lr_final=lr_final, l2=l2, clip=1e6, plateau_patience=1_000_000,
+        max_loss=math.inf, keep_best=True, chunk=50,
     )  # fmt: skip
 
 

@@ -456,7 +456,7 @@ class NCDS(AbstractFieldModel):
     # the rate falling along a half cosine to 1e-4 gives 366 mm and 27.8 (best loss 0.012
     # and 0.019) and leaves Leaf_2 at 228 mm (256 at the constant rate); 3e-3 constant gives
     # 771 mm and 28.1. Hence the decay.
-    training: ClassVar[dict] = {**authors_training(epochs=3000, lr=1e-2, l2=0.0), "lr_final": 1e-4}
+    training: ClassVar[dict] = authors_training(epochs=3000, lr=1e-2, l2=0.0, lr_final=1e-4)
 
     def __init__(
         self, d, *, config=None, normaliser=None, goal=None, key: PRNGKeyArray, **kwargs

@@ -1,7 +1,7 @@
 """Fit and reach: one configuration that reproduces the demonstrations and returns to them.
 
     python benchmarks/fit_and_reach.py [--datasets lasa:Leaf_2 lasa:Snake ...] [--epochs N]
-        [--seeds S] [--digilets DIR] [--runs DIR] [--out benchmarks/results] [--quick]
+        [--seeds S] [--ef-port] [--digilets DIR] [--runs DIR] [--out benchmarks/results] [--quick]
 
 For each dataset, with the defaults of `gcf train` (`gcf_jax.recipes`: `DEMO_MODEL` and
 `configuration("demo")`, untouched across datasets), trains a five-member ensemble and,
@@ -27,7 +27,12 @@ at the demo's learning rate follows its rounding, so a target a few per cent fro
 figure needs several seeds to be judged.
 
 Writes `fit_and_reach.json` and `fit_and_reach.md` to `--out`, with the official
-Euclideanizing-Flows code's figures on the same demonstrations beside ours.
+Euclideanizing-Flows code's figures on the same demonstrations beside ours, and whether each
+dataset meets the issue's targets against them: DTWD at most 1.1 × EF's and the ratio with
+control at least EF's. With `--ef-port`, a dataset that has no official figure gets those of
+`gcf.baselines.EF` (our port, within 2.3% of the official code in `ef_official.md`), trained
+as the official figures were: its authors' settings for 400 epochs, the lowest-loss model
+kept (seed 0). That is how shapes nobody tuned for are checked against EF.
 DigiLeTs symbols need the dataset (`--digilets DIR` or `GCF_DIGILETS_DIR`); they are skipped,
 with a note, when it is absent.
 """
@@ -42,7 +47,7 @@ import time
 import numpy as np
 
 import gcf_jax as gcf
-from gcf_jax.recipes import DEMO_MODEL, configuration
+from gcf_jax.recipes import DEMO_MODEL, configuration, training
 
 from _results import earlier_rows, write_results
 from _runs import DIGILETS, digilets_root, trained_run
@@ -57,6 +62,8 @@ EF = {
     "lasa:Spoon": (198.7, 0.672),
     "lasa:GShape": (368.5, 0.772),
 }
+# The port's training for datasets without an official figure: as the figures above were made.
+EF_PORT_EPOCHS = 400
 DATASETS = ["lasa:Leaf_2", "lasa:Snake", "lasa:Spoon", "lasa:GShape", "digilets:l", "digilets:e"]
 
 
@@ -104,6 +111,45 @@ def measure(spec, run_dir, *, config, ensemble, root, seed=0):
     return row
 
 
+def measure_ef_port(spec, run_dir, *, root, epochs=EF_PORT_EPOCHS) -> dict:
+    """`gcf.baselines.EF` with its authors' training for `epochs` (lowest-loss model kept),
+    scored on the same grid without control: `{dtwd, convergence_ratio, train_seconds}`."""
+    config = dataclasses.replace(training("ef", epochs=epochs), progress=False)
+    model, dataset, _, seconds = trained_run(spec, run_dir, config=config, root=root, model="ef")
+    result = gcf.evaluate.evaluate(model, dataset, control=False)
+    return {"dtwd": result["dtwd_mean"], "convergence_ratio": result["convergence_ratio"], "train_seconds": seconds}
+
+
+def ef_figures(spec, row) -> tuple | None:
+    """EF's `(DTWD, ratio, source)` on `spec`: the official code's, else the port's measured
+    in `row`, else None."""
+    if spec in EF:
+        return (*EF[spec], "official")
+    port = row.get("ef_port")
+    return (port["dtwd"], port["convergence_ratio"], "port") if port else None
+
+
+def against_ef(results) -> str:
+    """Which datasets meet the targets against EF: DTWD ≤ 1.1 × EF's and the ratio with
+    control ≥ EF's."""
+    met, missed = [], []
+    for spec, r in results.items():
+        ef = None if "skipped" in r else ef_figures(spec, r)
+        if ef is None:
+            continue
+        e = r["ensemble"]
+        misses = []
+        if e["dtwd_mean"] > 1.1 * ef[0]:
+            misses.append(f"DTWD {e['dtwd_mean']:.1f} > {1.1 * ef[0]:.1f}")
+        if e["convergence_ratio_control"] < ef[1]:
+            misses.append(f"ratio {e['convergence_ratio_control']:.3f} < {ef[1]:.3f}")
+        (missed if misses else met).append(f"{spec} ({', '.join(misses)})" if misses else spec)
+    if not met and not missed:
+        return ""
+    text = f"Against EF (DTWD ≤ 1.1 × EF's, ratio with control ≥ EF's): met on {len(met)} of {len(met) + len(missed)}"
+    return text + (f"; missed on {'; '.join(missed)}." if missed else ".")
+
+
 def over_seeds(rows: list) -> dict:
     """One row from the same measurement with several seeds: a number that differs between
     them by its mean, with `KEY_std` (over seeds) beside it; a nested dict likewise; a value
@@ -147,6 +193,8 @@ def markdown(results, config, seeds: int = 1) -> str:
     args = "" if seeds == 1 else f" --seeds {seeds}"
     if set(results) != set(DATASETS):
         args += " --datasets " + " ".join(results)
+    if any("ef_port" in r for r in results.values()):
+        args += " --ef-port"
     lines = [
         "# Fit and reach",
         "",
@@ -173,8 +221,8 @@ def markdown(results, config, seeds: int = 1) -> str:
             lines.append(f"| {spec} | skipped: {r['skipped']} |" + " |" * 12)
             continue
         e, o = r["ensemble"], r["single"]
-        ef = EF.get(spec)
-        ef_text = f"{ef[0]:.1f} {e['units']}, {ef[1]:.3f}" if ef else "—"
+        ef = ef_figures(spec, r)
+        ef_text = f"{ef[0]:.1f} {e['units']}, {ef[1]:.3f}" + (" (port)" if ef[2] == "port" else "") if ef else "—"
         rho = e.get("sigma_x_spearman")
         u = e.get("rollout_uncertainty")
         u_text = f"{u['off_data_median']:.3g} / {u['on_data_median']:.3g} ({u['sigma_floor']:.3g})" if u else "—"
@@ -197,7 +245,8 @@ def markdown(results, config, seeds: int = 1) -> str:
             f"{'—' if rho is None else f'{rho:.2f}'} | {u_text} | {starts_text} | {end_text} | {off_text} | "
             f"{e['train_seconds']:.0f} | {ef_text} |"
         )
-    return "\n".join(lines) + "\n"
+    verdict = against_ef(results)
+    return "\n".join(lines + ([] if not verdict else ["", verdict])) + "\n"
 
 
 def main(argv=None):
@@ -205,6 +254,7 @@ def main(argv=None):
     parser.add_argument("--datasets", nargs="+", default=DATASETS, help="dataset specs")
     parser.add_argument("--epochs", type=int, default=None, help="default: the demo's")
     parser.add_argument("--seeds", type=int, default=1, help="seeds per model: figures are means over them (default 1)")
+    parser.add_argument("--ef-port", action="store_true", help=f"train gcf.baselines.EF ({EF_PORT_EPOCHS} epochs) where no official EF figure is recorded")
     parser.add_argument("--digilets", default=DIGILETS)
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     parser.add_argument("--runs", default=None, help="where to keep the trained runs (default: a temporary folder); a run already there with the same settings is measured, not retrained")
@@ -222,7 +272,8 @@ def main(argv=None):
     config = dataclasses.replace(config, progress=not args.quick)
     runs = pathlib.Path(args.runs or tempfile.mkdtemp(prefix="fit_and_reach_"))
     # Datasets measured before with the same settings keep their rows; these are redone.
-    settings = run_settings(config, seeds)
+    ef_epochs = (4 if args.quick else EF_PORT_EPOCHS) if args.ef_port else None
+    settings = run_settings(config, seeds, ef_epochs)
     results = {k: v for k, v in earlier_rows(args.out, "fit_and_reach", settings).items() if k not in datasets}
     for spec in datasets:
         root, why = digilets_root(spec, args.digilets)
@@ -241,10 +292,12 @@ def main(argv=None):
                 ])
                 for kind, (n, suffix) in models.items()
             }  # fmt: skip
+            if ef_epochs and spec not in EF:
+                rows["ef_port"] = measure_ef_port(spec, runs / f"{name}_ef", root=root, epochs=ef_epochs)
         except ValueError as err:  # recorded, and the next dataset runs
             results[spec] = {"skipped": f"{type(err).__name__}: {err}"}
             print(f"{spec}: failed: {err}", flush=True)
-            write(args.out, results, config, seeds)
+            write(args.out, results, config, seeds, ef_epochs)
             continue
         results[spec] = rows
         e, o = rows["ensemble"], rows["single"]
@@ -256,13 +309,13 @@ def main(argv=None):
             f"trained in {e['train_seconds']:.0f} s",
             flush=True,
         )
-        write(args.out, results, config, seeds)  # after every dataset: a long run keeps what it measured
-    return write(args.out, results, config, seeds, say=True)
+        write(args.out, results, config, seeds, ef_epochs)  # after every dataset: a long run keeps what it measured
+    return write(args.out, results, config, seeds, ef_epochs, say=True)
 
 
-def run_settings(config, seeds: int = 1) -> dict:
+def run_settings(config, seeds: int = 1, ef_epochs: int | None = None) -> dict:
     """What the rows were measured with: the training configuration, the model and, when
-    more than one, the number of seeds."""
+    more than one, the number of seeds; with `--ef-port`, the port's epochs."""
     settings = {
         "config": dataclasses.asdict(config),
         "model": dict(DEMO_MODEL),
@@ -270,14 +323,16 @@ def run_settings(config, seeds: int = 1) -> dict:
     }
     if seeds > 1:  # one-seed records keep the settings they were written with
         settings["seeds"] = seeds
+    if ef_epochs:  # records made without the port keep the settings they were written with
+        settings["ef_port_epochs"] = ef_epochs
     return settings
 
 
-def write(out, results, config, seeds=1, *, say=False):
+def write(out, results, config, seeds=1, ef_epochs=None, *, say=False):
     order = lambda k: DATASETS.index(k) if k in DATASETS else len(DATASETS)
     ordered = {k: results[k] for k in sorted(results, key=order)}
     text = markdown(ordered, config, seeds)
-    return write_results(out, "fit_and_reach", run_settings(config, seeds), ordered, text, say=say)
+    return write_results(out, "fit_and_reach", run_settings(config, seeds, ef_epochs), ordered, text, say=say)
 
 
 if __name__ == "__main__":

@@ -383,6 +383,33 @@ def test_fit_and_reach_gives_means_and_spreads_over_seeds(bench):
     assert "| 0.750, 0.750 | 0.50 | 0.040 / 0.060 | 100 |" in text
 
 
+def test_fit_and_reach_judges_each_dataset_against_ef_official_or_port(bench):
+    import fit_and_reach
+    from gcf_jax.recipes import configuration
+
+    def row(dtwd, ratio):
+        return {"ensemble": 5, "units": "mm", "dtwd_mean": dtwd, "dtwd_std": 1.0, "convergence_ratio": ratio,
+                "convergence_ratio_control": ratio, "train_seconds": 1.0}  # fmt: skip
+
+    # Leaf_2 has the official figures (205.0 mm, 0.611): 225 mm is within 1.1 ×, 226 is not.
+    assert fit_and_reach.ef_figures("lasa:Leaf_2", {}) == (205.0, 0.611, "official")
+    inside = {"ensemble": row(225.0, 0.62), "single": row(225.0, 0.5)}
+    assert fit_and_reach.against_ef({"lasa:Leaf_2": inside}).endswith("met on 1 of 1.")
+    too_far = {"ensemble": row(226.0, 0.60), "single": row(226.0, 0.5)}
+    verdict = fit_and_reach.against_ef({"lasa:Leaf_2": too_far})
+    assert "met on 0 of 1; missed on lasa:Leaf_2 (DTWD 226.0 > 225.5, ratio 0.600 < 0.611)." in verdict
+    # A shape without official figures is judged against the port's, marked as such; one
+    # without either is not judged.
+    port = {**inside, "ef_port": {"dtwd": 100.0, "convergence_ratio": 0.9, "train_seconds": 1.0}}
+    assert fit_and_reach.ef_figures("lasa:Angle", port) == (100.0, 0.9, "port")
+    results = {"lasa:Leaf_2": inside, "lasa:Angle": port, "lasa:Worm": inside, "lasa:Sine": {"skipped": "why"}}
+    verdict = fit_and_reach.against_ef(results)
+    assert "met on 1 of 2; missed on lasa:Angle (DTWD 225.0 > 110.0, ratio 0.620 < 0.900)." in verdict
+    text = fit_and_reach.markdown(results, configuration("demo"))
+    assert "| 100.0 mm, 0.900 (port) |" in text and "| 205.0 mm, 0.611 |" in text and verdict in text
+    assert "--ef-port" in text and fit_and_reach.against_ef({"lasa:Worm": inside}) == ""
+
+
 def test_fit_and_reach_measures_a_run_it_finds_without_training_it(bench, tmp_path, monkeypatch, capsys):
     import fit_and_reach
 

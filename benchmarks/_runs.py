@@ -6,6 +6,8 @@ import json
 import os
 import pathlib
 
+import jax
+
 import gcf_jax as gcf
 from gcf_jax.recipes import DEMO_MODEL, load_run, run_differences, train_run, training
 
@@ -53,3 +55,14 @@ def trained_run(spec: str, run_dir, **kwargs) -> tuple:
         print(f"{spec}: measuring the run already in {run_dir} (trained in {history['seconds']:.0f} s)", flush=True)
         return model, dataset, history, history["seconds"]
     return train_run(spec, run_dir, **kwargs)
+
+
+def release_compiled() -> None:
+    """Drop the compiled programs of the datasets measured so far.
+
+    Every dataset compiles its own programs (its shapes differ), and on the CPU each one keeps
+    memory mappings of its machine code: one process measuring many datasets ran out of them
+    (Linux's default of 65530) on its eighth, and XLA aborted. The drivers that loop over
+    datasets call this before each one.
+    """
+    jax.clear_caches()

@@ -45,6 +45,7 @@ import gcf_jax as gcf
 from gcf_jax.recipes import DEMO_MODEL, configuration, load_dataset
 
 from _results import earlier_rows, write_results
+from _runs import release_compiled
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 QUICK_MODEL = dict(ensemble=2, num_flows=2, features=8)
@@ -247,6 +248,7 @@ def main(argv=None):
     # Datasets measured before with the same settings keep their rows; these are redone.
     results = {k: v for k, v in earlier_rows(args.out, name, settings).items() if k not in specs}
     for spec in specs:
+        release_compiled()
         quick_data = args.quick and spec == "damped_oscillator"
         dataset = gcf.data.damped_oscillator(num_trajectories=2, duration=2.0, dt=0.1) if quick_data else load_dataset(spec)
         results[spec] = {}

@@ -50,7 +50,7 @@ import gcf_jax as gcf
 from gcf_jax.recipes import DEMO_MODEL, configuration, training
 
 from _results import earlier_rows, write_results
-from _runs import DIGILETS, digilets_root, trained_run
+from _runs import DIGILETS, digilets_root, release_compiled, trained_run
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -276,6 +276,7 @@ def main(argv=None):
     settings = run_settings(config, seeds, ef_epochs)
     results = {k: v for k, v in earlier_rows(args.out, "fit_and_reach", settings).items() if k not in datasets}
     for spec in datasets:
+        release_compiled()
         root, why = digilets_root(spec, args.digilets)
         if why:
             results[spec] = {"skipped": why}

@@ -28,7 +28,7 @@ import numpy as np
 import gcf_jax as gcf
 
 from _results import earlier_rows, write_results
-from _runs import DIGILETS, config_of, digilets_root, model_fields, trained_run
+from _runs import DIGILETS, config_of, digilets_root, model_fields, release_compiled, trained_run
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DATASETS = ("lasa:Leaf_2", "lasa:Snake", "digilets:l", "digilets:d", "digilets:e", "digilets:4")
@@ -175,6 +175,7 @@ def main(argv=None):
         violin(results, out / "generalisation.png", columns(results))
 
     for spec in specs:
+        release_compiled()
         root, why = digilets_root(spec, args.digilets)
         if why:
             results[spec] = {"skipped": why}

@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -381,6 +382,16 @@ def test_fit_and_reach_gives_means_and_spreads_over_seeds(bench):
     extra["convergence_arrival"] = 0.04
     text = fit_and_reach.markdown({"lasa:Leaf_2": {"ensemble": {**one, **extra}, "single": {**one, **extra}}}, config)
     assert "| 0.750, 0.750 | 0.50 | 0.040 / 0.060 | 100 |" in text
+
+
+def test_drivers_drop_the_compiled_programs_of_earlier_datasets(bench):
+    import _runs
+
+    f = jax.jit(lambda x: 2.0 * x)
+    f(jnp.ones(3))
+    assert f._cache_size() == 1
+    _runs.release_compiled()
+    assert f._cache_size() == 0
 
 
 def test_fit_and_reach_judges_each_dataset_against_ef_official_or_port(bench):

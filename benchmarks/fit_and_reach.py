@@ -183,7 +183,7 @@ def _dtwd(row, seeds: int) -> str:
     return _pm(row, "dtwd_mean", 1) if seeds > 1 else f"{row['dtwd_mean']:.1f} ± {row['dtwd_std']:.1f}"
 
 
-def markdown(results, config, seeds: int = 1) -> str:
+def markdown(results, config, seeds: int = 1, out=None) -> str:
     over = (
         f" Each figure is the mean over seeds 0–{seeds - 1} ± its standard deviation over them "
         "(DTWD: of the mean over the demonstrations)."
@@ -195,6 +195,15 @@ def markdown(results, config, seeds: int = 1) -> str:
         args += " --datasets " + " ".join(results)
     if any("ef_port" in r for r in results.values()):
         args += " --ef-port"
+    port = (
+        f" EF marked (port): `gcf.baselines.EF`, its authors' training for {EF_PORT_EPOCHS} epochs, "
+        "the lowest-loss model kept, where the official code was not run."
+        if any("ef_port" in r for r in results.values()) else ""
+    )
+    default_out = ROOT / "benchmarks" / "results"
+    if out is not None and pathlib.Path(out).resolve() != default_out:
+        where = pathlib.Path(out).resolve()
+        args += f" --out {where.relative_to(ROOT) if where.is_relative_to(ROOT) else out}"
     lines = [
         "# Fit and reach",
         "",
@@ -208,7 +217,7 @@ def markdown(results, config, seeds: int = 1) -> str:
         "final speed over their peak (median), the part of a rollout past the data's end "
         "runs off them when it is high; steps off the data: the fraction of the grid rollouts' "
         "steps (N = 5, without control) before they first reach the data and after they have "
-        "reached them (`gcf.metrics.arrival`)." + over,
+        "reached them (`gcf.metrics.arrival`)." + over + port,
         "",
         "| dataset | DTWD | ratio | ratio, control | N = 1: ratio, control | control's gain | "
         "ensemble's gain | σ_x rank corr. | controller's σ along rollouts: off / on data (floor) | "
@@ -332,7 +341,7 @@ def run_settings(config, seeds: int = 1, ef_epochs: int | None = None) -> dict:
 def write(out, results, config, seeds=1, ef_epochs=None, *, say=False):
     order = lambda k: DATASETS.index(k) if k in DATASETS else len(DATASETS)
     ordered = {k: results[k] for k in sorted(results, key=order)}
-    text = markdown(ordered, config, seeds)
+    text = markdown(ordered, config, seeds, out)
     return write_results(out, "fit_and_reach", run_settings(config, seeds, ef_epochs), ordered, text, say=say)
 
 

@@ -419,6 +419,12 @@ def test_fit_and_reach_judges_each_dataset_against_ef_official_or_port(bench):
     text = fit_and_reach.markdown(results, configuration("demo"))
     assert "| 100.0 mm, 0.900 (port) |" in text and "| 205.0 mm, 0.611 |" in text and verdict in text
     assert "--ef-port" in text and fit_and_reach.against_ef({"lasa:Worm": inside}) == ""
+    # The command names a results folder other than the default, relative to the repository.
+    elsewhere = fit_and_reach.ROOT / "benchmarks" / "results" / "other"
+    text = fit_and_reach.markdown(results, configuration("demo"), out=elsewhere)
+    assert "--ef-port --out benchmarks/results/other`" in text
+    text = fit_and_reach.markdown(results, configuration("demo"), out=fit_and_reach.ROOT / "benchmarks" / "results")
+    assert "--ef-port`" in text
 
 
 def test_fit_and_reach_measures_a_run_it_finds_without_training_it(bench, tmp_path, monkeypatch, capsys):

@@ -183,7 +183,7 @@ def _dtwd(row, seeds: int) -> str:
     return _pm(row, "dtwd_mean", 1) if seeds > 1 else f"{row['dtwd_mean']:.1f} ± {row['dtwd_std']:.1f}"
 
 
-def markdown(results, config, seeds: int = 1, out=None) -> str:
+def markdown(results, config, seeds: int = 1, out=None, ef_epochs: int | None = None) -> str:
     over = (
         f" Each figure is the mean over seeds 0–{seeds - 1} ± its standard deviation over them "
         "(DTWD: of the mean over the demonstrations)."
@@ -193,12 +193,13 @@ def markdown(results, config, seeds: int = 1, out=None) -> str:
     args = "" if seeds == 1 else f" --seeds {seeds}"
     if set(results) != set(DATASETS):
         args += " --datasets " + " ".join(results)
-    if any("ef_port" in r for r in results.values()):
+    has_port = any("ef_port" in r for r in results.values())
+    if has_port:
         args += " --ef-port"
     port = (
-        f" EF marked (port): `gcf.baselines.EF`, its authors' training for {EF_PORT_EPOCHS} epochs, "
-        "the lowest-loss model kept, where the official code was not run."
-        if any("ef_port" in r for r in results.values()) else ""
+        f" EF marked (port): `gcf.baselines.EF`, its authors' training for {ef_epochs or EF_PORT_EPOCHS} "
+        "epochs, the lowest-loss model kept, where the official code was not run."
+        if has_port else ""
     )
     default_out = ROOT / "benchmarks" / "results"
     if out is not None and pathlib.Path(out).resolve() != default_out:
@@ -341,7 +342,7 @@ def run_settings(config, seeds: int = 1, ef_epochs: int | None = None) -> dict:
 def write(out, results, config, seeds=1, ef_epochs=None, *, say=False):
     order = lambda k: DATASETS.index(k) if k in DATASETS else len(DATASETS)
     ordered = {k: results[k] for k in sorted(results, key=order)}
-    text = markdown(ordered, config, seeds, out)
+    text = markdown(ordered, config, seeds, out, ef_epochs)
     return write_results(out, "fit_and_reach", run_settings(config, seeds, ef_epochs), ordered, text, say=say)
 
 

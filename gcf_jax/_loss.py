@@ -28,7 +28,7 @@ from ._model import GCF
 REACH_MARGIN = 0.1
 
 # The ways `TrainConfig.decoders` trains an ensemble's members together.
-DECODERS = ("drawn", "all", "own")
+DECODERS = ("drawn", "all", "own", "mean")
 
 
 def _encode(encoder, states: Float[Array, "B T D"]) -> Float[Array, "B T D"]:
@@ -107,9 +107,10 @@ def _ask(model: GCF, queries: Sequence[_Query]) -> list[Float[Array, ""]]:
     return [q.score(part) for q, part in zip(queries, jnp.split(x, cut(zs), axis=1))]
 
 
-def _path_query(model: GCF, batch: Batch, w_x, parts, w_spread, stride) -> _Query:
+def _path_query(model: GCF, batch: Batch, w_x, parts, w_spread, stride, prediction) -> _Query:
     # Eq. 10 with `decoders=None`, `w_z=0`, whole trajectories: the latent flow from the mean
-    # encoding of each first state, every member decoding it.
+    # encoding of each first state, every member decoding it; scored member by member, or
+    # as their mean (`prediction`).
     B, T, D = batch.states.shape
     scored = _scored(T, stride)
     states, mask = batch.states[:, scored], batch.mask[:, scored]
@@ -121,19 +122,19 @@ def _path_query(model: GCF, batch: Batch, w_x, parts, w_spread, stride) -> _Quer
     def score(x):
         xhat = x.reshape(x.shape[0], B, len(scored), D)
         error = lambda xh: _error(xh, None, None, states, mask, w_x, 0.0, parts)
-        loss = jnp.mean(jax.vmap(error)(xhat))
+        loss = error(jnp.mean(xhat, axis=0)) if prediction else jnp.mean(jax.vmap(error)(xhat))
         return loss + w_spread * _spread(xhat, mask) if w_spread else loss
 
     return _Query(batch.states[:, 0], latent, score)
 
 
-def _shared_eq10(model: GCF, batch: Batch, decoders, horizon, w_x, w_z, parts, w_goal, w_spread, stride):
+def _shared_eq10(model: GCF, batch: Batch, decoders, horizon, w_x, w_z, parts, w_goal, w_spread, stride, prediction):
     """Eq. 10 (and the goal term) as weighted queries of the shared pass, where it can be one:
     the prediction path (`decoders=None`) on whole trajectories without the latent term,
     which encodes only the first states. `None` otherwise."""
     if decoders is not None or horizon is not None or w_z:
         return None
-    shared = [(1.0, _path_query(model, batch, w_x, parts, w_spread, stride))]
+    shared = [(1.0, _path_query(model, batch, w_x, parts, w_spread, stride, prediction))]
     return shared + [(w_goal, _goal_query(model, batch))] if w_goal else shared
 
 
@@ -154,6 +155,7 @@ def gcf_loss(
     w_goal: Real = 0.0,
     w_spread: Real = 0.0,
     stride: int = 1,
+    prediction: bool = False,
 ) -> Float[Array, ""]:
     """The loss of paper eq. 10, mean over time steps, trajectories and members.
 
@@ -170,8 +172,14 @@ def gcf_loss(
     variance about their mean decoding of the latent path, every component weighed alike
     (`TrainConfig.w_spread`). `stride` compares every `stride`-th state and the last of
     each padded trajectory (`TrainConfig.stride`); the latent flow still steps through all.
+    `prediction` (with `decoders=None`) scores the members' mean decoding, the prediction
+    itself, instead of each member's (`TrainConfig.decoders="mean"`): the squared errors
+    then leave out the members' variance about their mean, and the latent term compares the
+    path with the mean encoding.
     """
-    shared = _shared_eq10(model, batch, decoders, horizon, w_x, w_z, parts, w_goal, w_spread, stride)
+    if prediction and decoders is not None:
+        raise ValueError("`prediction=True` scores the prediction path: `decoders` must be None.")
+    shared = _shared_eq10(model, batch, decoders, horizon, w_x, w_z, parts, w_goal, w_spread, stride, prediction)
     if shared is not None:
         return _weighted(model, shared)
     params, static = eqx.partition(model.maps, eqx.is_array)
@@ -193,7 +201,11 @@ def gcf_loss(
     if decoders is None:
         zbar = jax.vmap(lambda p: _encode(maps(p), encoded))(params)
         zs = thin(_latent(H, rate, jnp.mean(zbar, axis=0), batch, horizon))
-        if not w_spread:
+        if prediction:
+            xhat = jax.vmap(lambda p: _decode(maps(p), zs))(params)
+            losses = error(jnp.mean(xhat, axis=0), zs, jnp.mean(zbar, axis=0))
+            losses = losses + w_spread * _spread(xhat, mask) if w_spread else losses
+        elif not w_spread:
             losses = jax.vmap(lambda p, zb: error(_decode(maps(p), zs), zs, zb))(params, zbar)
         else:
             xhat = jax.vmap(lambda p: _decode(maps(p), zs))(params)
@@ -360,7 +372,7 @@ class GCFLoss(LossWeights):
         # The terms that share one pass through the maps (`_ask`), with their weights.
         weights = dict(
             w_x=self.w_x, w_z=self.w_z, parts=parts, w_goal=self.w_goal, w_spread=self.w_spread,
-            stride=self.stride,
+            stride=self.stride, prediction=self.decoders == "mean",
         )  # fmt: skip
         shared = _shared_eq10(model, batch, decoders, horizon, **weights)
         loss = 0.0

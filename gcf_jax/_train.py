@@ -79,12 +79,16 @@ class TrainConfig(LossWeights):
       loss ties the members together on the data and leaves them free off it (on Leaf_2 it
       learns about twice as fast per epoch as `"drawn"`, see docs/guide.md). `"own"`: each member
       decodes its own trajectory (N independent copies of Algorithm 1; no shared latent
-      space). All three are Algorithm 1 when N = 1.
+      space). `"mean"`: the path of `"all"`, with the error of the members' mean decoding,
+      the prediction itself, in place of the mean of the members' errors: it leaves out the
+      members' variance about the prediction, so that nothing but the fit is asked of the
+      path (the agreement term ties the members where a user starts; docs/guide.md has
+      the measurements). All four are Algorithm 1 when N = 1.
     - `w_reach`, `reach_starts`, `reach_steps`: weight of the reach term (`gcf.reach_loss`,
       default 0): each epoch, the predictions from `reach_starts` random start states in the
       data's box, over 1.5× the longest demonstration in `reach_steps` steps, are pulled
       towards the nearest demonstration position.
-    - `w_spread` (with `decoders="all"`): weight of the members' variance about their mean
+    - `w_spread` (with `decoders="all"` or `"mean"`): weight of the members' variance about their mean
       decoding of the latent path (default 0).
     - `w_agree`, `agree_starts`: weight of the agreement term (`gcf.agreement_loss`, default
       0): the mean `σ_x` over `agree_starts` start states (at rest, the data's initial action)

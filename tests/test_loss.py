@@ -56,6 +56,33 @@ def test_all_decoders_follow_the_prediction(data):
     assert np.isclose(float(a), float(b), rtol=1e-6)
 
 
+def test_mean_decoders_score_the_prediction_itself(data):
+    """`prediction=True` (`decoders="mean"`) is the squared error of `predict`'s path, the
+    members' variance left out; the shared pass and the shooting path agree on it, and
+    `GCFLoss(decoders="mean")` is it plus the other terms."""
+    model = gcf.GCF(2, key=jr.key(5), **TOY)
+    batch = gcf.make_batch(data.states, data.times)
+    full = jnp.asarray(batch.states.shape[1])
+    errors = []
+    for x, t in zip(data.states, data.times):
+        x, t = jnp.asarray(x), jnp.asarray(t)
+        errors.append(jnp.sum((model.predict_normalised(x[0], t) - x) ** 2, axis=-1))
+    expected = float(jnp.mean(jnp.concatenate(errors)))
+    shared = float(gcf.gcf_loss(model, batch, None, None, w_z=0.0, prediction=True))
+    shooting = float(gcf.gcf_loss(model, batch, None, full, w_z=0.0, prediction=True))
+    assert np.isclose(shared, expected, rtol=1e-4) and np.isclose(shooting, expected, rtol=1e-4)
+    # Below the members' own errors by their variance about the prediction.
+    members = float(gcf.gcf_loss(model, batch, None, None, w_z=0.0))
+    assert members > shared * (1 + 1e-3)
+    key = jr.key(2)
+    loss = gcf.GCFLoss(decoders="mean", w_z=0.0, w_goal=0.3, w_agree=0.5, agree_starts=4)
+    with_terms = shared + 0.3 * float(gcf.goal_loss(model, batch))
+    with_terms += 0.5 * float(gcf.agreement_loss(model, batch, jr.fold_in(key, 1), starts=4))
+    assert np.isclose(float(loss(model, batch, key, None)), with_terms, rtol=1e-5)
+    with pytest.raises(ValueError, match="decoders"):
+        gcf.gcf_loss(model, batch, jnp.arange(2), None, prediction=True)
+
+
 def test_whole_trajectories_without_latent_term_encode_only_the_starts(data):
     # `horizon=None` with `w_z=0` encodes only the initial states: the loss is unchanged.
     model = gcf.GCF(2, key=jr.key(7), **TOY)

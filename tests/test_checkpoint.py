@@ -114,7 +114,7 @@ def uninterrupted(oscillator):
 
 # (decoders, chunk, checkpoint_every, epochs of the first run): the first run stops inside a
 # chunk (its last chunk has padded epochs), and `checkpoint_every` is no multiple of `chunk`.
-RESUMES = [("drawn", 10, 15, 15), ("all", 10, 4, 7), ("own", 7, 10, 12)]
+RESUMES = [("drawn", 10, 15, 15), ("all", 10, 4, 7), ("own", 7, 10, 12), ("mean", 10, 15, 12)]
 
 
 @pytest.mark.parametrize("decoders, chunk, every, first", RESUMES)

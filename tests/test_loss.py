@@ -58,8 +58,7 @@ def test_all_decoders_follow_the_prediction(data):
 
 def test_mean_decoders_score_the_prediction_itself(data):
     """`prediction=True` (`decoders="mean"`) is the squared error of `predict`'s path, the
-    members' variance left out; the shared pass and the shooting path agree on it, and
-    `GCFLoss(decoders="mean")` is it plus the other terms."""
+    members' variance left out; the shared pass and the shooting path agree on it."""
     model = gcf.GCF(2, key=jr.key(5), **TOY)
     batch = gcf.make_batch(data.states, data.times)
     full = jnp.asarray(batch.states.shape[1])
@@ -74,11 +73,6 @@ def test_mean_decoders_score_the_prediction_itself(data):
     # Below the members' own errors by their variance about the prediction.
     members = float(gcf.gcf_loss(model, batch, None, None, w_z=0.0))
     assert members > shared * (1 + 1e-3)
-    key = jr.key(2)
-    loss = gcf.GCFLoss(decoders="mean", w_z=0.0, w_goal=0.3, w_agree=0.5, agree_starts=4)
-    with_terms = shared + 0.3 * float(gcf.goal_loss(model, batch))
-    with_terms += 0.5 * float(gcf.agreement_loss(model, batch, jr.fold_in(key, 1), starts=4))
-    assert np.isclose(float(loss(model, batch, key, None)), with_terms, rtol=1e-5)
     with pytest.raises(ValueError, match="decoders"):
         gcf.gcf_loss(model, batch, jnp.arange(2), None, prediction=True)
 
@@ -185,11 +179,12 @@ def test_the_training_loss_is_the_sum_of_its_terms(data):
     k_decoders, k_reach = jr.split(key)
     k_agree = jr.fold_in(key, 1)
     weights = dict(w_goal=0.3, w_reach=0.5, reach_starts=3, reach_steps=4, w_agree=0.7, agree_starts=5, stride=2)
-    for decoders, w_z in (("all", 0.0), ("drawn", 0.01)):
+    for decoders, w_z in (("all", 0.0), ("mean", 0.0), ("drawn", 0.01)):
         loss = gcf.GCFLoss(decoders=decoders, w_z=w_z, w_p=0.1, **weights)
         drawn = jr.randint(k_decoders, (2,), 0, 2) if decoders == "drawn" else None
         expected = (
-            gcf.gcf_loss(model, batch, drawn, None, w_z=w_z, parts=(1.0, 0.1, 1.0), w_goal=0.3, stride=2)
+            gcf.gcf_loss(model, batch, drawn, None, w_z=w_z, parts=(1.0, 0.1, 1.0), w_goal=0.3, stride=2,
+                         prediction=decoders == "mean")  # fmt: skip
             + 0.5 * gcf.reach_loss(model, batch, k_reach, starts=3, steps=4)
             + 0.7 * gcf.agreement_loss(model, batch, k_agree, starts=5)
         )

@@ -11,7 +11,7 @@ from gcf_jax import recipes
 
 def test_named_configurations():
     demo = recipes.configuration("demo")
-    assert demo.epochs == recipes.DEMO_EPOCHS and demo.decoders == "all"
+    assert demo.epochs == recipes.DEMO_EPOCHS and demo.decoders == "mean"
     assert recipes.configuration("algorithm2").decoders == "drawn"
     assert recipes.configuration("paper") == gcf.TrainConfig()
     assert recipes.configuration("demo", epochs=7, seed=3).epochs == 7

@@ -57,14 +57,16 @@ DEMO_MODEL = dict(
 # Named training configurations (`configuration(name)`); docs/guide.md has the measurements
 # behind each setting.
 _CONFIGURATIONS = {
-    # Every member decodes the latent path from the mean encoding, as `predict` does; the
+    # Every member decodes the latent path from the mean encoding, as `predict` does, and
+    # their mean, the prediction itself, is scored (not each member: the members' variance
+    # about it cost fit, and the agreement term ties them where it matters); the
     # position errors weigh most (demonstrations pass the same place at different speeds);
     # the reach term trains the predictions from random starts at rest to join the data;
     # the agreement term ties the members where a start lies on the data; every second
     # state is compared (LASA's 250 per demonstration are dense: 223 mm against 221 on
     # Leaf_2, in 206 s instead of 325).
     "demo": dict(
-        epochs=650, lr=1e-2, chunk=25, decoders="all", keep_best=True,
+        epochs=650, lr=1e-2, chunk=25, decoders="mean", keep_best=True,
         w_z=0.0, w_p=0.01, w_s=0.1, w_goal=0.1, w_reach=0.5, reach_starts=8, reach_steps=30,
         w_agree=1.0, stride=2,
     ),

@@ -179,12 +179,23 @@ def _print_evaluation(result):
         print(f"  {diverged} of {len(result['convergence_ratios'])} grid rollouts are non-finite (scored 0)")
 
 
-def _print_trained(history, seconds, out, resumed=False):
+def _print_trained(history, seconds, out, *, kept: bool | None, resumed=False):
+    """What training did. With `kept` (`TrainConfig.keep_best`) the saved parameters are the
+    lowest loss's, not the last epoch's, whose loss may be a skipped step's: that is the
+    loss reported. `None`: not known here, both are."""
+    losses = history["loss"]
     skipped = sum(history.get("skipped", []))
-    loss = history["loss"][-1] if history["loss"] else float("nan")
-    note = f" ({skipped} of {len(history['loss'])} steps skipped: loss non-finite or above max_loss)" if skipped else ""
+    note = f" ({skipped} of {len(losses)} steps skipped: loss non-finite or above max_loss)" if skipped else ""
+    final = losses[-1] if losses else float("nan")
+    best = history.get("best_epoch", -1)
+    if not 0 <= best < len(losses):
+        loss = f"final loss {final:.4g}"
+    elif kept:
+        loss = f"lowest loss {losses[best]:.4g} at epoch {best + 1} of {len(losses)}, its parameters kept"
+    else:
+        loss = f"final loss {final:.4g} (lowest {losses[best]:.4g} at epoch {best + 1})"
     verb = "resumed and trained" if resumed else "trained"
-    print(f"{verb} in {seconds:.0f} s, final loss {loss:.4g}{note}; saved to {out}")
+    print(f"{verb} in {seconds:.0f} s, {loss}{note}; saved to {out}")
 
 
 def cmd_demo(args):
@@ -203,7 +214,7 @@ def cmd_demo(args):
     model, dataset, history, seconds = train_run(
         DEMO_DATASET, args.out, config=config, seed=args.seed, overwrite=args.overwrite
     )
-    _print_trained(history, seconds, args.out)
+    _print_trained(history, seconds, args.out, kept=config.keep_best)
     # The controlled grid is three quarters of the scoring (a receding-horizon solve per
     # step of every rollout): `--control` or `gcf evaluate` run it.
     result = evaluate(model, dataset, control=args.control)
@@ -268,7 +279,7 @@ def cmd_train(args):
         _, _, history, seconds = resume_run(
             args.resume, epochs=args.epochs, checkpoint_every=args.checkpoint_every
         )
-        _print_trained(history, seconds, args.resume, resumed=True)
+        _print_trained(history, seconds, args.resume, kept=None, resumed=True)
         return
     if args.out is None:
         raise ValueError("--out DIR is required (or --resume DIR to continue a run).")
@@ -305,7 +316,7 @@ def cmd_train(args):
         model=kind, overwrite=args.overwrite, checkpoint_every=args.checkpoint_every,
         **model_kwargs,
     )  # fmt: skip
-    _print_trained(history, seconds, args.out)
+    _print_trained(history, seconds, args.out, kept=config.keep_best)
 
 
 def cmd_export(args):

@@ -48,6 +48,19 @@ def test_train_writes_a_loadable_run(run_dir):
     assert not [p for p in run_dir.iterdir() if p.name.startswith(".")]  # no temporary files
 
 
+def test_train_reports_the_loss_of_the_saved_parameters(run_dir, tmp_path, capsys):
+    # The demo's training keeps the lowest loss's parameters: that loss is the one reported.
+    out = tmp_path / "kept"
+    code, text, _ = gcf_cli(capsys, "train", *TINY, "--config", "demo", "--out", out, "--epochs", "10")
+    history = json.loads((out / "history.json").read_text())
+    best = history["best_epoch"]
+    assert code == 0 and f"lowest loss {history['loss'][best]:.4g} at epoch {best + 1} of 10, its parameters kept" in text
+    # The paper's keeps the last epoch's.
+    history = json.loads((run_dir / "history.json").read_text())
+    code, text, _ = gcf_cli(capsys, "train", *TINY, "--out", tmp_path / "last", "--epochs", "10")
+    assert code == 0 and f"final loss {history['loss'][-1]:.4g} (lowest" in text
+
+
 def test_evaluate_json(run_dir, capsys):
     code, out, _ = gcf_cli(capsys, "evaluate", run_dir, "--json", "--grid", "3")
     assert code == 0

@@ -14,7 +14,7 @@ demonstrations after ×4 downsampling), full batch, Algorithm 2. Times, in one r
 
 Each for `shared_features=False` (the paper's independent V and F networks) and `True`.
 Then `epoch` again with the training of `gcf demo` at the same sizes (`demo_training`:
-`decoders="all"`, `w_z=0`, so only the initial states are encoded; `gcf_jax.recipes.configuration("demo")`).
+`decoders="mean"`, `w_z=0`, so only the initial states are encoded; `gcf_jax.recipes.configuration("demo")`).
 """
 
 import argparse

@@ -201,16 +201,16 @@ def gcf_loss(
     if decoders is None:
         zbar = jax.vmap(lambda p: _encode(maps(p), encoded))(params)
         zs = thin(_latent(H, rate, jnp.mean(zbar, axis=0), batch, horizon))
-        if prediction:
-            xhat = jax.vmap(lambda p: _decode(maps(p), zs))(params)
-            losses = error(jnp.mean(xhat, axis=0), zs, jnp.mean(zbar, axis=0))
-            losses = losses + w_spread * _spread(xhat, mask) if w_spread else losses
-        elif not w_spread:
+        if not (prediction or w_spread):
             losses = jax.vmap(lambda p, zb: error(_decode(maps(p), zs), zs, zb))(params, zbar)
         else:
             xhat = jax.vmap(lambda p: _decode(maps(p), zs))(params)
-            losses = jax.vmap(lambda xh, zb: error(xh, zs, zb))(xhat, zbar)
-            losses = losses + w_spread * _spread(xhat, mask)
+            if prediction:
+                losses = error(jnp.mean(xhat, axis=0), zs, jnp.mean(zbar, axis=0))
+            else:
+                losses = jax.vmap(lambda xh, zb: error(xh, zs, zb))(xhat, zbar)
+            if w_spread:
+                losses = losses + w_spread * _spread(xhat, mask)
     else:
 
         def member_loss(enc_p, dec_p):

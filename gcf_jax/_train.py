@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import pathlib
 import signal
 import sys
@@ -54,6 +55,15 @@ class TrainConfig(LossWeights):
     - `max_loss`: steps whose loss exceeds it, or is not finite, are skipped (paper: 1e3;
       `inf` skips only non-finite losses), and the next step starts from the best
       parameters so far: a run that diverges goes back to them instead of staying stuck.
+    - `max_rise`: steps whose loss exceeds `max_rise` times the lowest loss so far are
+      skipped in the same way (default `inf`: only `max_loss` applies, the paper's rule).
+      At large learning rates a full-batch loss can climb over a few dozen steps to
+      hundreds of times its best before it falls back; wherever such an excursion ends, it
+      has thrown the parameters away from what the run had found (docs/guide.md).
+    - `skip_factor`: each skipped step also multiplies the learning rate by it (default 1:
+      the rate stays). A step from the best parameters at the rate that left them can
+      climb the same way: without a cut, a run can alternate between them and a skipped
+      step. It scales the plateau rule's factor in the optimiser's state (`make_optimizer`).
     - `w_x`, `w_z`, `w_q`, `w_p`, `w_s`, `w_goal`, `decoders`: the terms of GCF's loss
       (`gcf.GCFLoss`; other models' losses ignore them).
     - `w_x`, `w_z`: weights of the ambient and latent terms of eq. 10 (paper: 1, 0.01).
@@ -125,6 +135,8 @@ class TrainConfig(LossWeights):
     clip: Real = 0.1
     l2: Real = 1e-10
     max_loss: Real = 1e3
+    max_rise: Real = math.inf
+    skip_factor: Real = 1.0
     horizon: Integer | None = None
     horizon_final: Integer | None = None
     horizon_epochs: Integer = 0
@@ -150,10 +162,15 @@ class TrainConfig(LossWeights):
         checked["clip"] = as_float("clip", checked["clip"], low=0.0)
         checked["l2"] = as_float("l2", checked["l2"], low=0.0, open_low=False)
         checked["plateau_factor"] = as_float("plateau_factor", checked["plateau_factor"], low=0.0, high=1.0)
+        checked["skip_factor"] = as_float("skip_factor", checked["skip_factor"], low=0.0, high=1.0)
         max_loss = checked["max_loss"]
         if isinstance(max_loss, bool) or not isinstance(max_loss, (int, float)) or not max_loss > 0:
             raise ValueError(f"`max_loss` must be a number > 0 (inf: no limit), got {self.max_loss!r}.")
         checked["max_loss"] = float(max_loss)
+        max_rise = checked["max_rise"]
+        if isinstance(max_rise, bool) or not isinstance(max_rise, (int, float)) or not max_rise > 1:
+            raise ValueError(f"`max_rise` must be a number > 1 (inf: no limit), got {self.max_rise!r}.")
+        checked["max_rise"] = float(max_rise)
         checked["seed"] = as_seed("seed", checked["seed"])
         for name in ("keep_best", "progress"):
             checked[name] = as_bool(name, checked[name])
@@ -231,12 +248,14 @@ class TrainState(eqx.Module):
     best_epoch: Array
 
 
-def train_chunk(state: TrainState, static, batch, horizons, epochs, loss, optimizer, max_loss, shooting):
+def train_chunk(state: TrainState, static, batch, horizons, epochs, loss, optimizer, limits, shooting):
     """`len(horizons)` epochs of `fit`, as one `lax.scan` (compiled by `fit`).
 
-    `loss`, `optimizer`, `max_loss` and `shooting` are static: runs that share them (and the
-    model's structure and the data's shapes) share one compilation.
+    `loss`, `optimizer`, `limits` (`(max_loss, max_rise, skip_factor)` of `TrainConfig`)
+    and `shooting` are static: runs that share them (and the model's structure and the
+    data's shapes) share one compilation.
     """
+    max_loss, max_rise, skip_factor = limits
 
     def loss_fn(params, key, horizon):
         # Without shooting the horizon is static: the loss then skips what it does not need.
@@ -252,6 +271,8 @@ def train_chunk(state: TrainState, static, batch, horizons, epochs, loss, optimi
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params, value=value)
         params = eqx.apply_updates(state.params, updates)
         ok = jnp.isfinite(value) & (value <= max_loss) & active
+        if math.isfinite(max_rise):  # `best_loss` starts at inf: the rule waits for a finite loss
+            ok = ok & (value <= max_rise * state.best_loss)
         keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, old)
         # A skipped step says the parameters it started from have diverged (an accepted step
         # below `max_loss` can already have thrown them there): go back to the best ones,
@@ -260,6 +281,14 @@ def train_chunk(state: TrainState, static, batch, horizons, epochs, loss, optimi
         restart = jax.tree.map(lambda b, p: jnp.where(back, b, p), state.best, state.params)
         params = keep(params, restart)
         opt_state = keep(opt_state, state.opt_state)
+        if skip_factor != 1.0:
+            scale = optax.tree_utils.tree_get(opt_state, "scale")
+            if scale is None:  # raised while tracing: once, before the first step
+                raise ValueError(
+                    f"`skip_factor` = {skip_factor} scales the learning rate through the state of "
+                    "`optax.contrib.reduce_on_plateau` (as in `make_optimizer`); the optimizer has none."
+                )
+            opt_state = optax.tree_utils.tree_set(opt_state, scale=jnp.where(active & ~ok, skip_factor * scale, scale))
         lr_scale = optax.tree_utils.tree_get(opt_state, "scale", jnp.ones((), value.dtype))
         # `value` is the loss of the parameters before this step's update.
         better = ok & (value < state.best_loss)
@@ -383,7 +412,8 @@ def chunk_horizons(config: TrainConfig, epoch: int, length: int) -> Array:
 def chunk_statics(config: TrainConfig, loss, optimizer) -> tuple:
     """The static arguments of `train_chunk` after `epochs`: runs that share them share one
     compilation."""
-    return (loss, optimizer, float(config.max_loss), config.horizon is not None)
+    limits = (float(config.max_loss), float(config.max_rise), float(config.skip_factor))
+    return (loss, optimizer, limits, config.horizon is not None)
 
 
 def fit(

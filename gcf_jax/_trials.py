@@ -68,9 +68,9 @@ def _filter_map(f, tree):
     return eqx.combine(out, out_rest[0])
 
 
-def _trials_chunk(state, static, batch, horizons, epochs, loss, optimizer, max_loss, shooting, batched):
+def _trials_chunk(state, static, batch, horizons, epochs, loss, optimizer, limits, shooting, batched):
     # `fit`'s chunk, one per trial: array leaves carry the trial axis, the rest is shared.
-    one = lambda st, sc, b: train_chunk(st, sc, b, horizons, epochs, loss, optimizer, max_loss, shooting)
+    one = lambda st, sc, b: train_chunk(st, sc, b, horizons, epochs, loss, optimizer, limits, shooting)
     if batched:
         return eqx.filter_vmap(one)(state, static, batch)
     return _filter_map(lambda args: one(*args), (state, static, batch))

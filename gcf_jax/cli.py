@@ -185,7 +185,7 @@ def _print_trained(history, seconds, out, *, kept: bool | None, resumed=False):
     loss reported. `None`: not known here, both are."""
     losses = history["loss"]
     skipped = sum(history.get("skipped", []))
-    note = f" ({skipped} of {len(losses)} steps skipped: loss non-finite or above max_loss)" if skipped else ""
+    note = f" ({skipped} of {len(losses)} steps skipped: loss non-finite, above max_loss or max_rise × the lowest)" if skipped else ""
     final = losses[-1] if losses else float("nan")
     best = history.get("best_epoch", -1)
     if not 0 <= best < len(losses):

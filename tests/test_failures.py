@@ -311,6 +311,7 @@ def test_numpy_scalars_are_numbers_and_booleans_are_not(oscillator):
         ({"plateau_patience": -1}, "plateau_patience"), ({"horizon_final": 0}, "horizon_final"),
         ({"horizon_epochs": -1}, "horizon_epochs"), ({"seed": 2**70}, "seed"), ({"seed": -1}, "seed"),
         ({"lr": np.asarray(1e-3 + 1j)}, "lr"), ({"max_loss": float("nan")}, "max_loss"),
+        ({"max_rise": 1.0}, "max_rise"), ({"max_rise": True}, "max_rise"),
         ({"lr": np.float32("nan")}, "lr"), ({"epochs": np.asarray(True)}, "epochs"),
     ]:  # fmt: skip
         with pytest.raises(ValueError, match=f"`{match}`"):

@@ -68,7 +68,7 @@ def test_train_flags(flags, tmp_path, capsys, monkeypatch):
     def fit(model, dataset, config, **kwargs):
         for f in dataclasses.fields(config):
             value = getattr(config, f.name)
-            assert not isinstance(value, float) or np.isfinite(value) or f.name == "max_loss"
+            assert not isinstance(value, float) or np.isfinite(value) or f.name in ("max_loss", "max_rise")
         assert all(np.all(np.isfinite(np.asarray(leaf))) for leaf in _leaves(model))
         raise Reached
 
@@ -155,6 +155,7 @@ TRAIN_FIELDS = {
     "epochs": INTEGRAL, "chunk": INTEGRAL, "plateau_patience": INTEGRAL, "horizon": INTEGRAL,
     "horizon_final": INTEGRAL, "horizon_epochs": INTEGRAL, "seed": INTEGRAL, "lr": REALS,
     "lr_final": REALS, "plateau_factor": REALS, "clip": REALS, "l2": REALS, "max_loss": REALS,
+    "max_rise": REALS,
     # The loss weights are annotated `float` (gcf_jax._loss): Python floats.
     "w_x": st.floats(allow_nan=True, allow_infinity=True), "w_goal": st.floats(-1, 1),
 }  # fmt: skip
@@ -173,7 +174,7 @@ def test_train_config(fields):
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
         assert value is None or type(value) in (int, float, bool, str), (f.name, value)
-        if type(value) is float and f.name != "max_loss":
+        if type(value) is float and f.name not in ("max_loss", "max_rise"):
             assert np.isfinite(value)
 
 

@@ -1,7 +1,8 @@
 """Fit and reach: one configuration that reproduces the demonstrations and returns to them.
 
     python benchmarks/fit_and_reach.py [--datasets lasa:Leaf_2 lasa:Snake ...] [--epochs N]
-        [--seeds S] [--ef-port] [--digilets DIR] [--runs DIR] [--out benchmarks/results] [--quick]
+        [--seeds S] [--ef-port] [--set FIELD=VALUE ...] [--digilets DIR] [--runs DIR]
+        [--out benchmarks/results] [--quick]
 
 For each dataset, with the defaults of `gcf train` (`gcf_jax.recipes`: `DEMO_MODEL` and
 `configuration("demo")`, untouched across datasets), trains a five-member ensemble and,
@@ -21,6 +22,11 @@ With `--runs DIR` the trained runs are kept in `DIR`, and a run already there wi
 data, model, training and seed is measured again without training (its training time is the
 one it took).
 
+With `--set FIELD=VALUE` (repeatable) a field of the demo's `TrainConfig` is changed for
+every model, to measure an idea against the default with the same command (e.g. `--set
+max_rise=10`); the results and their command name the change. VALUE is read as JSON
+(`10`, `0.5`, `true`, `null`), else as a string (`--set decoders=all`).
+
 With `--seeds S` every model is trained with seeds `0 … S-1` (model keys and training seeds)
 and each figure is the mean over seeds, with its standard deviation beside it: one training
 at the demo's learning rate follows its rounding, so a target a few per cent from one run's
@@ -39,6 +45,7 @@ with a note, when it is absent.
 
 import argparse
 import dataclasses
+import json
 import numbers
 import pathlib
 import tempfile
@@ -191,6 +198,8 @@ def markdown(results, config, seeds: int = 1, out=None, ef_epochs: int | None = 
     )
     # The command that measured these rows: a run of some datasets names them.
     args = "" if seeds == 1 else f" --seeds {seeds}"
+    changes = config_changes(config)
+    args += "".join(f" --set {k}={json.dumps(v) if not isinstance(v, str) else v}" for k, v in changes.items())
     if set(results) != set(DATASETS):
         args += " --datasets " + " ".join(results)
     has_port = any("ef_port" in r for r in results.values())
@@ -205,11 +214,12 @@ def markdown(results, config, seeds: int = 1, out=None, ef_epochs: int | None = 
     if out is not None and pathlib.Path(out).resolve() != default_out:
         where = pathlib.Path(out).resolve()
         args += f" --out {where.relative_to(ROOT) if where.is_relative_to(ROOT) else out}"
+    changed = f" with {', '.join(f'`{k}={v}`' for k, v in changes.items())}" if changes else ""
     lines = [
         "# Fit and reach",
         "",
         f"`python benchmarks/fit_and_reach.py{args}`: the "
-        f"`gcf train` defaults on each dataset ({config.epochs} epochs, N = 5 and a separately "
+        f"`gcf train` defaults{changed} on each dataset ({config.epochs} epochs, N = 5 and a separately "
         "trained N = 1). Convergence ratios from the 10 × 10 grid of `gcf evaluate` (starts at "
         "rest, s = s0), without and with the uncertainty-aware control. EF: the official "
         "Euclideanizing-Flows code on the same demonstrations. From the data's starts: the "
@@ -259,6 +269,35 @@ def markdown(results, config, seeds: int = 1, out=None, ef_epochs: int | None = 
     return "\n".join(lines + ([] if not verdict else ["", verdict])) + "\n"
 
 
+# Fields that the driver itself sets (`--epochs`, `--quick`, the seeds), not `--set`.
+_OWN_FIELDS = ("epochs", "chunk", "progress", "seed")
+
+
+def config_changes(config) -> dict:
+    """The fields in which `config` differs from the demo's configuration (`--set`), other than
+    those the driver sets itself."""
+    demo = configuration("demo")
+    return {
+        f.name: getattr(config, f.name)
+        for f in dataclasses.fields(config)
+        if f.name not in _OWN_FIELDS and getattr(config, f.name) != getattr(demo, f.name)
+    }
+
+
+def setting(text: str) -> tuple[str, object]:
+    """`FIELD=VALUE` of `--set`: the field and its value, read as JSON, else as a string."""
+    field, sep, value = text.partition("=")
+    names = [f.name for f in dataclasses.fields(gcf.TrainConfig)]
+    if not sep or field not in names or field in _OWN_FIELDS:
+        raise argparse.ArgumentTypeError(
+            f"expected FIELD=VALUE with FIELD a gcf.TrainConfig field other than {', '.join(_OWN_FIELDS)}, got {text!r}"
+        )
+    try:
+        return field, json.loads(value)
+    except json.JSONDecodeError:
+        return field, value
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--datasets", nargs="+", default=DATASETS, help="dataset specs")
@@ -269,12 +308,19 @@ def main(argv=None):
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     parser.add_argument("--runs", default=None, help="where to keep the trained runs (default: a temporary folder); a run already there with the same settings is measured, not retrained")
     parser.add_argument("--quick", action="store_true", help="a few epochs on one dataset, for the tests")
+    parser.add_argument(
+        "--set", type=setting, action="append", default=[], metavar="FIELD=VALUE",
+        help="change a field of the demo's TrainConfig for every model (repeatable; VALUE as JSON, else a string)",
+    )
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
     seeds = args.seeds
 
-    config = configuration("demo", epochs=args.epochs)
+    try:
+        config = dataclasses.replace(configuration("demo", epochs=args.epochs), **dict(args.set))
+    except ValueError as err:  # TrainConfig names the field and what it expects
+        parser.error(f"--set: {err}")
     datasets = args.datasets
     if args.quick:
         config = dataclasses.replace(config, epochs=args.epochs or 4, chunk=2)

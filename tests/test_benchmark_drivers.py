@@ -384,6 +384,33 @@ def test_fit_and_reach_gives_means_and_spreads_over_seeds(bench):
     assert "| 0.750, 0.750 | 0.50 | 0.040 / 0.060 | 100 |" in text
 
 
+def test_fit_and_reach_measures_a_change_of_the_demo_configuration(bench, capsys):
+    import fit_and_reach
+    from gcf_jax.recipes import configuration
+
+    assert fit_and_reach.setting("max_rise=10") == ("max_rise", 10)
+    assert fit_and_reach.setting("decoders=all") == ("decoders", "all")
+    assert fit_and_reach.setting("lr_final=null") == ("lr_final", None)
+    demo = configuration("demo")
+    # What the driver sets itself is not a change; a field that `--set` changed is.
+    assert fit_and_reach.config_changes(dataclasses.replace(demo, epochs=4, chunk=2, progress=False)) == {}
+    config = dataclasses.replace(demo, max_rise=10.0, decoders="all")
+    assert fit_and_reach.config_changes(config) == {"decoders": "all", "max_rise": 10.0}
+    row = {
+        "ensemble": 5, "units": "mm", "dtwd_mean": 200.0, "dtwd_std": 30.0, "convergence_ratio": 0.9,
+        "convergence_ratio_control": 0.9, "grid_rollouts_finite": True, "train_seconds": 100.0,
+    }  # fmt: skip
+    text = fit_and_reach.markdown({"lasa:Leaf_2": {"ensemble": row, "single": row}}, config)
+    assert "`python benchmarks/fit_and_reach.py --set decoders=all --set max_rise=10.0 --datasets lasa:Leaf_2`" in text
+    assert "defaults with `decoders=all`, `max_rise=10.0` on each dataset" in text
+    assert fit_and_reach.run_settings(config)["config"]["max_rise"] == 10.0
+    for bad, match in [("max_rise", "FIELD=VALUE"), ("width=3", "FIELD=VALUE"), ("seed=1", "FIELD=VALUE"),
+                       ("max_rise=0.5", "`max_rise`")]:  # fmt: skip
+        with pytest.raises(SystemExit):
+            fit_and_reach.main(["--set", bad, "--quick"])
+        assert match in capsys.readouterr().err
+
+
 def test_drivers_drop_the_compiled_programs_of_earlier_datasets(bench):
     import _runs
 

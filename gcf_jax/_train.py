@@ -163,14 +163,11 @@ class TrainConfig(LossWeights):
         checked["l2"] = as_float("l2", checked["l2"], low=0.0, open_low=False)
         checked["plateau_factor"] = as_float("plateau_factor", checked["plateau_factor"], low=0.0, high=1.0)
         checked["skip_factor"] = as_float("skip_factor", checked["skip_factor"], low=0.0, high=1.0)
-        max_loss = checked["max_loss"]
-        if isinstance(max_loss, bool) or not isinstance(max_loss, (int, float)) or not max_loss > 0:
-            raise ValueError(f"`max_loss` must be a number > 0 (inf: no limit), got {self.max_loss!r}.")
-        checked["max_loss"] = float(max_loss)
-        max_rise = checked["max_rise"]
-        if isinstance(max_rise, bool) or not isinstance(max_rise, (int, float)) or not max_rise > 1:
-            raise ValueError(f"`max_rise` must be a number > 1 (inf: no limit), got {self.max_rise!r}.")
-        checked["max_rise"] = float(max_rise)
+        for name, low in (("max_loss", 0), ("max_rise", 1)):  # limits: `inf` is none
+            value = checked[name]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > low:
+                raise ValueError(f"`{name}` must be a number > {low} (inf: no limit), got {getattr(self, name)!r}.")
+            checked[name] = float(value)
         checked["seed"] = as_seed("seed", checked["seed"])
         for name in ("keep_best", "progress"):
             checked[name] = as_bool(name, checked[name])
@@ -281,15 +278,17 @@ def train_chunk(state: TrainState, static, batch, horizons, epochs, loss, optimi
         restart = jax.tree.map(lambda b, p: jnp.where(back, b, p), state.best, state.params)
         params = keep(params, restart)
         opt_state = keep(opt_state, state.opt_state)
+        lr_scale = optax.tree_utils.tree_get(opt_state, "scale")
         if skip_factor != 1.0:
-            scale = optax.tree_utils.tree_get(opt_state, "scale")
-            if scale is None:  # raised while tracing: once, before the first step
+            if lr_scale is None:  # raised while tracing: once, before the first step
                 raise ValueError(
                     f"`skip_factor` = {skip_factor} scales the learning rate through the state of "
                     "`optax.contrib.reduce_on_plateau` (as in `make_optimizer`); the optimizer has none."
                 )
-            opt_state = optax.tree_utils.tree_set(opt_state, scale=jnp.where(active & ~ok, skip_factor * scale, scale))
-        lr_scale = optax.tree_utils.tree_get(opt_state, "scale", jnp.ones((), value.dtype))
+            lr_scale = jnp.where(active & ~ok, skip_factor * lr_scale, lr_scale)
+            opt_state = optax.tree_utils.tree_set(opt_state, scale=lr_scale)
+        if lr_scale is None:
+            lr_scale = jnp.ones((), value.dtype)
         # `value` is the loss of the parameters before this step's update.
         better = ok & (value < state.best_loss)
         best = jax.tree.map(lambda a, b: jnp.where(better, a, b), state.params, state.best)

@@ -68,7 +68,7 @@ def test_train_flags(flags, tmp_path, capsys, monkeypatch):
     def fit(model, dataset, config, **kwargs):
         for f in dataclasses.fields(config):
             value = getattr(config, f.name)
-            assert not isinstance(value, float) or np.isfinite(value) or f.name in ("max_loss", "max_rise")
+            assert not isinstance(value, float) or np.isfinite(value) or f.name in UNBOUNDED
         assert all(np.all(np.isfinite(np.asarray(leaf))) for leaf in _leaves(model))
         raise Reached
 
@@ -151,6 +151,8 @@ REALS = st.one_of(
     st.floats(-1e3, 1e3).map(np.float64), st.integers(-3, 3), st.booleans(),
     st.floats(1e-4, 1e4).map(lambda x: jnp.asarray(x)),
 )
+# The limits of `TrainConfig` whose `inf` means "none".
+UNBOUNDED = ("max_loss", "max_rise")
 TRAIN_FIELDS = {
     "epochs": INTEGRAL, "chunk": INTEGRAL, "plateau_patience": INTEGRAL, "horizon": INTEGRAL,
     "horizon_final": INTEGRAL, "horizon_epochs": INTEGRAL, "seed": INTEGRAL, "lr": REALS,
@@ -174,7 +176,7 @@ def test_train_config(fields):
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
         assert value is None or type(value) in (int, float, bool, str), (f.name, value)
-        if type(value) is float and f.name not in ("max_loss", "max_rise"):
+        if type(value) is float and f.name not in UNBOUNDED:
             assert np.isfinite(value)
 
 

@@ -148,6 +148,11 @@ def test_lr_final_decays_the_rate_along_a_cosine():
 
 
 
+def _weights_sq(model):
+    """The squared norm of the maps' weights."""
+    return sum(jnp.sum(a**2) for a in jax.tree.leaves(eqx.filter(model.maps, eqx.is_inexact_array)))
+
+
 class Jumping(eqx.Module):
     """GCF's loss, multiplied by `factor` once the squared norm of the maps' weights passes
     `limit`: with `factor` nan, a run that diverges; with a large one, a loss that jumps."""
@@ -157,12 +162,17 @@ class Jumping(eqx.Module):
     inner: gcf.GCFLoss = gcf.GCFLoss(decoders="all", w_z=0.0)
 
     def __call__(self, model, batch, key, horizon):
-        norm = sum(jnp.sum(a**2) for a in jax.tree.leaves(eqx.filter(model.maps, eqx.is_inexact_array)))
-        return jnp.where(norm > self.limit, self.factor, 1.0) * self.inner(model, batch, key, horizon)
+        return jnp.where(_weights_sq(model) > self.limit, self.factor, 1.0) * self.inner(model, batch, key, horizon)
 
 
-def _weights_norm(model):
-    return float(sum(jnp.sum(a**2) for a in jax.tree.leaves(eqx.filter(model.maps, eqx.is_inexact_array))))
+def _jumping_run(factor, optimizer=None, **rules):
+    """`fit`'s history on a toy problem whose loss jumps by `factor` a few steps in: training at
+    lr 0.05 moves the weights past the limit within a few steps."""
+    data = gcf.data.damped_oscillator(num_trajectories=2, duration=2.0, dt=0.1)
+    model = gcf.GCF(1, key=jr.key(0), ensemble=2, num_flows=2, features=8)
+    config = gcf.TrainConfig(epochs=30, chunk=10, lr=0.05, progress=False, **rules)
+    loss = Jumping(limit=float(_weights_sq(model)) * 1.001, factor=factor)
+    return gcf.fit(model, data, config, loss=loss, optimizer=optimizer)[1]
 
 
 @pytest.mark.parametrize("factor, rules", [
@@ -170,13 +180,9 @@ def _weights_norm(model):
     (100.0, {"max_loss": float("inf"), "max_rise": 10.0}),  # a finite jump, by the rise rule
 ])  # fmt: skip
 def test_a_skipped_step_goes_back_to_the_best_parameters(factor, rules):
-    data = gcf.data.damped_oscillator(num_trajectories=2, duration=2.0, dt=0.1)
-    model = gcf.GCF(1, key=jr.key(0), ensemble=2, num_flows=2, features=8)
-    # Training at lr 0.05 moves the weights past the limit within a few steps; a step from
-    # there is skipped, and without going back every later step would be skipped too.
-    config = gcf.TrainConfig(epochs=30, chunk=10, lr=0.05, progress=False, **rules)
-    loss = Jumping(limit=_weights_norm(model) * 1.001, factor=factor)
-    _, history = gcf.fit(model, data, config, loss=loss)
+    # A step from past the limit is skipped, and without going back every later step would
+    # be skipped too.
+    history = _jumping_run(factor, **rules)
     skipped = np.asarray(history["skipped"])
     first = int(np.argmax(skipped))
     assert skipped.any() and not skipped[0], skipped
@@ -186,25 +192,18 @@ def test_a_skipped_step_goes_back_to_the_best_parameters(factor, rules):
 
 
 def test_each_skipped_step_cuts_the_rate_by_skip_factor():
-    data = gcf.data.damped_oscillator(num_trajectories=2, duration=2.0, dt=0.1)
-    model = gcf.GCF(1, key=jr.key(0), ensemble=2, num_flows=2, features=8)
-    config = gcf.TrainConfig(
-        epochs=30, chunk=10, lr=0.05, progress=False, max_loss=float("inf"), max_rise=10.0, skip_factor=0.5
-    )
-    _, history = gcf.fit(model, data, config, loss=Jumping(limit=_weights_norm(model) * 1.001, factor=100.0))
+    rules = {"max_loss": float("inf"), "max_rise": 10.0, "skip_factor": 0.5}
+    history = _jumping_run(100.0, **rules)
     skipped = np.asarray(history["skipped"])
     # The rate reported at each epoch is the one the run goes on with: halved once per skip.
     cuts = np.cumsum(skipped)
     assert skipped.sum() >= 2, skipped
     np.testing.assert_allclose(history["lr"], 0.05 * 0.5**cuts, rtol=1e-6)
     with pytest.raises(ValueError, match="`skip_factor`"):
-        gcf.fit(model, data, config, loss=Jumping(limit=1.0), optimizer=optax.adam(1e-3))
+        _jumping_run(100.0, optimizer=optax.adam(1e-3), **rules)
 
 
 def test_without_the_rise_rule_a_finite_jump_is_a_step():
-    data = gcf.data.damped_oscillator(num_trajectories=2, duration=2.0, dt=0.1)
-    model = gcf.GCF(1, key=jr.key(0), ensemble=2, num_flows=2, features=8)
-    config = gcf.TrainConfig(epochs=30, chunk=10, lr=0.05, progress=False, max_loss=float("inf"))
-    _, history = gcf.fit(model, data, config, loss=Jumping(limit=_weights_norm(model) * 1.001, factor=100.0))
+    history = _jumping_run(100.0, max_loss=float("inf"))
     losses = np.asarray(history["loss"])
     assert not np.any(history["skipped"]) and losses.max() > 10 * losses[0], losses

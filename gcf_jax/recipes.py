@@ -266,9 +266,15 @@ def load_run(directory) -> tuple:
     return model, dataset
 
 
-def _run_record(spec, root, model, config: TrainConfig, seed: int, checkpoint_every: int) -> dict:
+def _train_record(config: TrainConfig) -> dict:
+    # A training configuration as `run.json` holds it: every field but `progress`.
     train = dataclasses.asdict(config)
     train.pop("progress")
+    return json.loads(json_bytes(train))
+
+
+def _run_record(spec, root, model, config: TrainConfig, seed: int, checkpoint_every: int) -> dict:
+    train = _train_record(config)
     record = {
         "format": 1, "dataset": spec, "root": None if root is None else str(root),
         "model": model.family, "model_config": model.config.to_json(), "train": train,
@@ -292,6 +298,10 @@ def _differences(old, new, prefix="") -> list[str]:
 
 def _record_differences(out: pathlib.Path, record: dict) -> list[str]:
     old = read_json(out / RUN, "the run description")
+    if isinstance(old.get("train"), dict):
+        # A run recorded before a training field existed trained as its default does (a
+        # new field's default keeps the earlier behaviour), and `resume_run` reads it so.
+        old = {**old, "train": {**_train_record(TrainConfig()), **old["train"]}}
     return _differences({k: old.get(k) for k in _IDENTITY}, {k: record[k] for k in _IDENTITY})
 
 

@@ -1,5 +1,8 @@
 """Recipes: named configurations, dataset specs, run directories."""
 
+import dataclasses
+import json
+
 import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
@@ -66,3 +69,19 @@ def test_run_differences_names_what_changed(tmp_path):
         recipes.run_differences(tmp_path, "damped_oscillator")
     with pytest.raises(ValueError, match="model"):
         recipes.run_differences(out, "damped_oscillator", model="nope")
+
+
+def test_run_recorded_before_a_field_existed_is_the_same_run(tmp_path):
+    # A run.json written before `max_rise` existed trained as its default does.
+    out = tmp_path / "run"
+    tiny = dict(ensemble=1, num_flows=1, features=4)
+    config = gcf.TrainConfig(epochs=2, chunk=1, progress=False)
+    recipes.train_run("damped_oscillator", out, config=config, **tiny)
+    record = json.loads((out / "run.json").read_text())
+    del record["train"]["max_rise"]
+    (out / "run.json").write_text(json.dumps(record))
+    assert recipes.run_differences(out, "damped_oscillator", config=config, **tiny) == []
+    changed = dataclasses.replace(config, max_rise=10.0)
+    assert recipes.run_differences(out, "damped_oscillator", config=changed, **tiny) == [
+        "train.max_rise: inf there, 10.0 here"
+    ]

@@ -23,6 +23,10 @@ FUZZ = settings(
 )  # fmt: skip
 
 
+# The limits of `TrainConfig` whose `inf` means "none".
+UNBOUNDED = ("max_loss", "max_rise")
+
+
 def gcf_cli(capsys, argv):
     return helpers.gcf_cli(capsys, *argv)
 
@@ -151,8 +155,6 @@ REALS = st.one_of(
     st.floats(-1e3, 1e3).map(np.float64), st.integers(-3, 3), st.booleans(),
     st.floats(1e-4, 1e4).map(lambda x: jnp.asarray(x)),
 )
-# The limits of `TrainConfig` whose `inf` means "none".
-UNBOUNDED = ("max_loss", "max_rise")
 TRAIN_FIELDS = {
     "epochs": INTEGRAL, "chunk": INTEGRAL, "plateau_patience": INTEGRAL, "horizon": INTEGRAL,
     "horizon_final": INTEGRAL, "horizon_epochs": INTEGRAL, "seed": INTEGRAL, "lr": REALS,

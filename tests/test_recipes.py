@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import shutil
 
 import jax.numpy as jnp
 import jax.random as jr
@@ -56,13 +57,22 @@ def test_an_unwritable_run_directory_fails_before_training(tmp_path):
                               config=gcf.TrainConfig(epochs=10**6))
 
 
-def test_run_differences_names_what_changed(tmp_path):
-    out = tmp_path / "run"
-    tiny = dict(ensemble=1, num_flows=1, features=4)
-    config = gcf.TrainConfig(epochs=2, chunk=1, progress=False)
-    recipes.train_run("damped_oscillator", out, config=config, **tiny)
-    assert recipes.run_differences(out, "damped_oscillator", config=config, **tiny) == []
-    other = recipes.run_differences(out, "damped_oscillator", config=config, seed=1, latent="safe", **tiny)
+TINY = dict(ensemble=1, num_flows=1, features=4)
+TINY_CONFIG = gcf.TrainConfig(epochs=2, chunk=1, progress=False)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """A two-epoch run of a one-flow model (`TINY`, `TINY_CONFIG`), trained once per module."""
+    out = tmp_path_factory.mktemp("tiny") / "run"
+    recipes.train_run("damped_oscillator", out, config=TINY_CONFIG, **TINY)
+    return out
+
+
+def test_run_differences_names_what_changed(tiny_run, tmp_path):
+    out = tiny_run
+    assert recipes.run_differences(out, "damped_oscillator", config=TINY_CONFIG, **TINY) == []
+    other = recipes.run_differences(out, "damped_oscillator", config=TINY_CONFIG, seed=1, latent="safe", **TINY)
     assert any(line.startswith("seed:") for line in other)
     assert any(line.startswith("model_config.latent:") for line in other)
     with pytest.raises(ValueError, match="directory"):
@@ -71,17 +81,15 @@ def test_run_differences_names_what_changed(tmp_path):
         recipes.run_differences(out, "damped_oscillator", model="nope")
 
 
-def test_run_recorded_before_a_field_existed_is_the_same_run(tmp_path):
+def test_run_recorded_before_a_field_existed_is_the_same_run(tiny_run, tmp_path):
     # A run.json written before `max_rise` existed trained as its default does.
     out = tmp_path / "run"
-    tiny = dict(ensemble=1, num_flows=1, features=4)
-    config = gcf.TrainConfig(epochs=2, chunk=1, progress=False)
-    recipes.train_run("damped_oscillator", out, config=config, **tiny)
+    shutil.copytree(tiny_run, out)
     record = json.loads((out / "run.json").read_text())
     del record["train"]["max_rise"]
     (out / "run.json").write_text(json.dumps(record))
-    assert recipes.run_differences(out, "damped_oscillator", config=config, **tiny) == []
-    changed = dataclasses.replace(config, max_rise=10.0)
-    assert recipes.run_differences(out, "damped_oscillator", config=changed, **tiny) == [
+    assert recipes.run_differences(out, "damped_oscillator", config=TINY_CONFIG, **TINY) == []
+    changed = dataclasses.replace(TINY_CONFIG, max_rise=10.0)
+    assert recipes.run_differences(out, "damped_oscillator", config=changed, **TINY) == [
         "train.max_rise: inf there, 10.0 here"
     ]

@@ -71,6 +71,15 @@ EF = {
 }
 # The port's training for datasets without an official figure: as the figures above were made.
 EF_PORT_EPOCHS = 400
+
+# The evaluated controller's fixed settings (`gcf.evaluate.control_config`): rows measured
+# with another controller are not this run's.
+CONTROLLER = {
+    "floor_quantile": gcf.evaluate.CONTROL_FLOOR_QUANTILE["position"],
+    "u_max": gcf.evaluate.CONTROL_U_MAX,
+    "u_relative": gcf.evaluate.CONTROL_U_RELATIVE,
+}
+
 DATASETS = ["lasa:Leaf_2", "lasa:Snake", "lasa:Spoon", "lasa:GShape", "digilets:l", "digilets:e"]
 
 
@@ -221,7 +230,9 @@ def markdown(results, config, seeds: int = 1, out=None, ef_epochs: int | None = 
         f"`python benchmarks/fit_and_reach.py{args}`: the "
         f"`gcf train` defaults{changed} on each dataset ({config.epochs} epochs, N = 5 and a separately "
         "trained N = 1). Convergence ratios from the 10 × 10 grid of `gcf evaluate` (starts at "
-        "rest, s = s0), without and with the uncertainty-aware control. EF: the official "
+        "rest, s = s0), without and with the uncertainty-aware control (`gcf.evaluate.control_config`: "
+        f"the floor at the {CONTROLLER['floor_quantile']:g} quantile of the data's σ_x, the control's norm at most "
+        f"{CONTROLLER['u_max']:g} and {CONTROLLER['u_relative']:g}× the latent flow's speed). EF: the official "
         "Euclideanizing-Flows code on the same demonstrations. From the data's starts: the "
         "same rollouts from each demonstration's first position, at rest, which bounds what "
         "the grid's ratio can be expected to reach; the data's end speed: the demonstrations' "
@@ -377,6 +388,7 @@ def run_settings(config, seeds: int = 1, ef_epochs: int | None = None) -> dict:
         "config": dataclasses.asdict(config),
         "model": dict(DEMO_MODEL),
         "ef_reference": {k: {"dtwd": v[0], "convergence_ratio": v[1]} for k, v in EF.items()},
+        "controller": CONTROLLER,
     }
     if seeds > 1:  # one-seed records keep the settings they were written with
         settings["seeds"] = seeds

@@ -127,6 +127,13 @@ CONTROL_FLOOR_QUANTILE = {"position": 0.5, "latent": 0.95}
 # worst grid start: 0.32 with a bound of 10, 0.74 with 1; docs/guide.md, "Fit and reach").
 CONTROL_U_MAX = 1.0
 
+# The evaluated controller's bound on the applied control relative to the latent flow's own
+# speed (`ControlConfig.u_relative`): `|u| <= 0.5 |f(z)|`, so the control turns the flow
+# and cannot hold it in place. Without it, GShape's grid starts in the G's opening stay
+# tangled there under control on one seed of six (0.924 without control, 0.805 with it;
+# 0.942 with the bound); docs/guide.md, "Fit and reach".
+CONTROL_U_RELATIVE = 0.5
+
 
 def control_config(model: GCF, dataset, **changes) -> ControlConfig:
     """The uncertainty-aware controller that `evaluate` scores: `gcf.control.ControlConfig`'s
@@ -134,9 +141,10 @@ def control_config(model: GCF, dataset, **changes) -> ControlConfig:
     (`uncertainty="position"`: `σ_x` on the start manifold, the uncertainty map's measure)
     above a quantile of the ensemble's level on its own demonstrations
     (`gcf.control.uncertainty_floor` at `CONTROL_FLOOR_QUANTILE`: the median for the
-    position, the 95th percentile for `σ_z`), its norm bounded by `CONTROL_U_MAX`,
-    at the step of the grid rollouts, with a short horizon and two solver iterations per
-    step so that a grid of rollouts takes about a minute on two cores. `changes` replace any
+    position, the 95th percentile for `σ_z`), its norm bounded by `CONTROL_U_MAX` and the
+    applied control by `CONTROL_U_RELATIVE` times the latent flow's speed, at the step of
+    the grid rollouts, with a short horizon and two solver iterations per step so that a
+    grid of rollouts takes about a minute on two cores. `changes` replace any
     field; the floor follows the measure unless `sigma_floor` is among them.
 
     Why the position's uncertainty: along the grid's rollouts `σ_z` does not rank with the
@@ -154,6 +162,7 @@ def control_config(model: GCF, dataset, **changes) -> ControlConfig:
     fields = dict(
         horizon=16, iterations=2, cost_stride=4, dt=rollout_duration(dataset) / (GRID_STEPS - 1),
         uncertainty=measure, start_action=data_start_action(dataset), u_max=CONTROL_U_MAX,
+        u_relative=CONTROL_U_RELATIVE,
     )  # fmt: skip
     if "sigma_floor" not in changes:
         fields["sigma_floor"] = (

@@ -372,6 +372,12 @@ def test_fit_and_reach_gives_means_and_spreads_over_seeds(bench):
     text = fit_and_reach.markdown({spec: {"ensemble": one, "single": one} for spec in fit_and_reach.DATASETS}, config)
     assert "`python benchmarks/fit_and_reach.py`:" in text
     assert "seeds" not in fit_and_reach.run_settings(config) and fit_and_reach.run_settings(config, 3)["seeds"] == 3
+    # The rows say which controller scored them: one with another bound is another run.
+    from gcf_jax.evaluate import CONTROL_U_MAX, CONTROL_U_RELATIVE
+
+    controller = fit_and_reach.run_settings(config)["controller"]
+    assert controller["u_relative"] == CONTROL_U_RELATIVE and controller["u_max"] == CONTROL_U_MAX
+    assert f"{CONTROL_U_RELATIVE:g}× the latent flow's speed" in text
     with pytest.raises(SystemExit):
         fit_and_reach.main(["--seeds", "0"])
     # Rows that record the ratio from the data's own starts show it beside the N = 1 model's.

@@ -114,6 +114,32 @@ def test_receding_step_is_the_rollouts_step(model, data, config):
         assert np.allclose(z, r.latents[t + 1], atol=1e-5)
 
 
+def test_relative_bound_keeps_the_control_below_the_flows_speed(model, data, config):
+    x0 = jnp.asarray(grid_starts(data, n=2, margin=0.5)[0])
+    speed = jax.vmap(lambda z: jnp.linalg.norm(model.latent_velocity(z)))
+    unbounded = gcf.control.rollout(model, x0, 15, config=config)
+    kappa = 0.5 * float(jnp.max(jnp.linalg.norm(unbounded.controls, axis=-1) / speed(unbounded.latents[:-1])))
+    bounded = dataclasses.replace(config, u_relative=kappa)
+    r = gcf.control.rollout(model, x0, 15, config=bounded)
+    ratio = jnp.linalg.norm(r.controls, axis=-1) / speed(r.latents[:-1])
+    # Every applied control is within κ|f(z)| at the state it is applied at, and the bound
+    # acts: unbounded, the same start's controls reach twice that.
+    assert float(jnp.max(ratio)) <= kappa * (1 + 1e-5) and float(jnp.max(ratio)) > 0.9 * kappa
+    # Each applied control is the solved plan's first, scaled along itself.
+    z, plan = r.latents[0], None
+    z_next, u, plan = gcf.control.receding_step(model, z, plan, config=bounded)
+    solved, _ = gcf.control.solve(model, z, config=bounded)
+    np.testing.assert_allclose(u, solved[0] * float(jnp.linalg.norm(u) / jnp.linalg.norm(solved[0])), atol=1e-6)
+    np.testing.assert_allclose(z_next, r.latents[1], atol=1e-5)
+    # The controlled field applies the same bound: a vanishing one gives the free field.
+    x = jnp.asarray(grid_starts(data, n=2, margin=0.5)[0])
+    tiny = dataclasses.replace(config, u_relative=1e-9)
+    np.testing.assert_allclose(
+        gcf.control.controlled_field_normalised(model, x, tiny), model.vector_field_normalised(x), atol=1e-5
+    )
+    assert not np.allclose(gcf.control.controlled_field_normalised(model, x, config), model.vector_field_normalised(x), atol=1e-5)
+
+
 def test_single_member_has_no_uncertainty_and_no_control(model, data, config):
     single = single_member(model, 1)
     x = jnp.asarray(data.states[0][0])
@@ -170,6 +196,7 @@ def test_evaluations_controller_penalises_the_position_uncertainty(model, data):
 def test_evaluations_controller_bounds_the_control(model, data):
     config = gcf.evaluate.control_config(model, data)
     assert config.u_max == gcf.evaluate.CONTROL_U_MAX < gcf.control.ControlConfig().u_max
+    assert config.u_relative == gcf.evaluate.CONTROL_U_RELATIVE and ControlConfig().u_relative is None
     # A cost steep enough to saturate: every planned control stays within the bound, and
     # the bound is what limits them (with a looser one they go beyond it).
     steep = dataclasses.replace(config, w_sigma=1e6, sigma_floor=0.0)
@@ -322,6 +349,8 @@ def test_safe_latent_steps_keep_the_contact_law(x64):
         (dict(dt=0.0), "dt"),
         (dict(cost_stride=0), "cost_stride"),
         (dict(sigma_floor=-1.0), "sigma_floor"),
+        (dict(u_relative=0.0), "u_relative"),
+        (dict(u_relative=float("inf")), "u_relative"),
         (dict(uncertainty="sigma"), "uncertainty"),
         (dict(uncertainty="position"), "start_action"),
         (dict(uncertainty="position", start_action=float("nan")), "start_action"),

@@ -24,6 +24,11 @@ ControlConfig.sigma_floor` (default 0, the paper's cost) is the disagreement the
 (`uncertainty_floor`): below it there is nothing to reduce, so on the data the optimal
 control is exactly zero instead of chasing the members' residual disagreement.
 
+**The applied control.** Every planned `u_t` is clipped to norm `ControlConfig.u_max`; with
+`ControlConfig.u_relative = κ` the control that a step applies is at most `κ |f(z)|`, the
+latent flow's own speed there, so it turns the flow without stopping it
+(`gcf.evaluate.control_config` uses `κ = 0.5`).
+
 ```python
 config = gcf.control.ControlConfig(horizon=30, sigma_floor=gcf.control.uncertainty_floor(model, data))
 result = gcf.control.rollout(model, data.states[0][0], 250, config=config)

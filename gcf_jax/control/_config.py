@@ -38,6 +38,11 @@ class ControlConfig:
     - `u_max`: after every iteration each `u_t` is clipped to norm `u_max`, and a non-finite
       gradient counts as zero: far from the data `σ_z`'s gradient can spike (the decoders
       extrapolate), and one huge step would throw the latent state where the maps overflow.
+    - `u_relative`: `κ > 0` or None. When set, the control that a receding-horizon step
+      applies is scaled down to at most `κ |f(z)|`, the latent flow's own speed at the
+      current state `z` (`GCF.latent_velocity`): the control bends the flow but can neither
+      stop nor reverse it, so a start where the uncertainty's gradients oppose the flow is
+      not held in place. The plan (`solve`) is not bounded by it.
 
     ```python
     config = gcf.control.ControlConfig(horizon=30, dt=0.0095, iterations=5, cost_stride=5)
@@ -54,6 +59,7 @@ class ControlConfig:
     cost_stride: Integer = 1
     sigma_floor: Real = 0.0
     u_max: Real = 10.0
+    u_relative: Real | None = None
     uncertainty: str = "latent"
     start_action: Real | None = None
 
@@ -66,6 +72,8 @@ class ControlConfig:
             checked[name] = as_float(name, getattr(self, name), low=0.0, open_low=False)
         if self.uncertainty not in UNCERTAINTIES:
             raise ValueError(f"`uncertainty` must be one of {UNCERTAINTIES}, got {self.uncertainty!r}.")
+        if self.u_relative is not None:
+            checked["u_relative"] = as_float("u_relative", self.u_relative, low=0.0)
         if self.start_action is not None:
             checked["start_action"] = as_float("start_action", self.start_action)
         elif self.uncertainty == "position":

@@ -10,7 +10,7 @@ from .._checks import check_type
 from .._model import GCF
 from ._config import ControlConfig
 from ._obstacle import Obstacle, check_obstacle
-from ._shooting import shoot
+from ._shooting import applied_control, shoot
 
 
 def controlled_field_normalised(
@@ -23,7 +23,7 @@ def controlled_field_normalised(
     """`dx/dt` at the normalised state `x` under the uncertainty-aware control: the plan of
     `config.horizon` controls is solved from `x`'s latent image (from zeros, with
     `config.iterations` optimiser steps: the field has no memory of an earlier plan), and its
-    first control `u_0` is added to the latent field before the push-forward through the
+    first control `u_0` (`applied_control`: bounded by `config.u_relative`) is added to the latent field before the push-forward through the
     maps, as `rollout` applies it over one step. Unchecked, for compiled code
     (`GCF.vector_field(x, control=config)` is the checked, user-unit call).
 
@@ -43,7 +43,7 @@ def controlled_field_normalised(
     """
     z = model.encode_mean_normalised(x)
     plan = shoot(model, z, jnp.zeros((config.horizon, z.shape[0]), z.dtype), config, obstacle, optimizer)
-    return model.pushforward_normalised(z, model.latent_velocity(z) + plan[0])
+    return model.pushforward_normalised(z, model.latent_velocity(z) + applied_control(model, z, plan, config))
 
 
 def check_field_control(model: GCF, config, obstacle) -> None:

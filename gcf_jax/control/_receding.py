@@ -13,7 +13,7 @@ from .._model import GCF
 from .._normaliser import Normaliser
 from ._config import ControlConfig
 from ._obstacle import Obstacle, check_obstacle
-from ._shooting import check_plan, check_problem, controlled_step, shoot
+from ._shooting import applied_control, check_plan, check_problem, controlled_step, shoot
 from ._uncertainty import uncertainty
 
 
@@ -50,7 +50,7 @@ class RolloutResult(eqx.Module):
 def _advance(model, z, plan, config, obstacle, control, optimizer):
     if control:
         plan = shoot(model, z, plan, config, obstacle, optimizer)
-        u = plan[0]
+        u = applied_control(model, z, plan, config)
     else:
         u = jnp.zeros(z.shape, z.dtype)
     z_next = controlled_step(model, z, u, config.dt)
@@ -144,7 +144,7 @@ def rollout(
 
     Encodes `x0` (mean over members); at each of `steps` steps solves the control problem
     (`solve`) warm-started from the previous plan shifted by one step, applies its first
-    control `z ← step(z) + dt · u_0`, and shifts the plan (a zero appended). One compiled
+    control `z ← step(z) + dt · u_0` (`applied_control`: bounded by `config.u_relative`), and shifts the plan (a zero appended). One compiled
     `lax.scan`. States are decoded with the ensemble mean.
 
     **Arguments:**

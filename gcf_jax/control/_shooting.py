@@ -115,6 +115,19 @@ def shoot(model: GCF, z0, plan, config: ControlConfig, obstacle, optimizer):
     return plan
 
 
+def applied_control(model: GCF, z, plan, config: ControlConfig):
+    """The control that a step applies at the latent state `z` from its solved `plan`: the
+    plan's first control, scaled down to at most `config.u_relative · |f(z)|` (the latent
+    flow's speed, `GCF.latent_velocity`) when that bound is set. Unchecked, for compiled code."""
+    u = plan[0]
+    if config.u_relative is None:
+        return u
+    # The control may turn the latent flow but not outrun it: where the flow is slow (near
+    # its attractor) so is the control.
+    bound = config.u_relative * jnp.linalg.norm(model.latent_velocity(z))
+    return u * jnp.minimum(1.0, bound / jnp.maximum(jnp.linalg.norm(u), 1e-12))
+
+
 @eqx.filter_jit
 def _solve_jit(model, z0, plan, config, obstacle, optimizer):
     plan = shoot(model, z0, plan, config, obstacle, optimizer)

@@ -23,8 +23,9 @@ def controlled_field_normalised(
     """`dx/dt` at the normalised state `x` under the uncertainty-aware control: the plan of
     `config.horizon` controls is solved from `x`'s latent image (from zeros, with
     `config.iterations` optimiser steps: the field has no memory of an earlier plan), and its
-    first control `u_0` (`applied_control`: bounded by `config.u_relative`) is added to the latent field before the push-forward through the
-    maps, as `rollout` applies it over one step. Unchecked, for compiled code
+    first control `u_0` (`applied_control`: bounded by `config.u_relative`) is added to the
+    latent field before the push-forward through the maps, as `rollout` applies it over one
+    step. Unchecked, for compiled code
     (`GCF.vector_field(x, control=config)` is the checked, user-unit call).
 
     **Arguments:**

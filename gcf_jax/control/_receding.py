@@ -144,8 +144,8 @@ def rollout(
 
     Encodes `x0` (mean over members); at each of `steps` steps solves the control problem
     (`solve`) warm-started from the previous plan shifted by one step, applies its first
-    control `z ← step(z) + dt · u_0` (`applied_control`: bounded by `config.u_relative`), and shifts the plan (a zero appended). One compiled
-    `lax.scan`. States are decoded with the ensemble mean.
+    control `z ← step(z) + dt · u_0` (bounded by `config.u_relative`), and shifts the plan
+    (a zero appended). One compiled `lax.scan`. States are decoded with the ensemble mean.
 
     **Arguments:**
 

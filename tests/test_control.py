@@ -132,12 +132,10 @@ def test_relative_bound_keeps_the_control_below_the_flows_speed(model, data, con
     np.testing.assert_allclose(u, solved[0] * float(jnp.linalg.norm(u) / jnp.linalg.norm(solved[0])), atol=1e-6)
     np.testing.assert_allclose(z_next, r.latents[1], atol=1e-5)
     # The controlled field applies the same bound: a vanishing one gives the free field.
-    x = jnp.asarray(grid_starts(data, n=2, margin=0.5)[0])
     tiny = dataclasses.replace(config, u_relative=1e-9)
-    np.testing.assert_allclose(
-        gcf.control.controlled_field_normalised(model, x, tiny), model.vector_field_normalised(x), atol=1e-5
-    )
-    assert not np.allclose(gcf.control.controlled_field_normalised(model, x, config), model.vector_field_normalised(x), atol=1e-5)
+    free = model.vector_field_normalised(x0)
+    np.testing.assert_allclose(gcf.control.controlled_field_normalised(model, x0, tiny), free, atol=1e-5)
+    assert not np.allclose(gcf.control.controlled_field_normalised(model, x0, config), free, atol=1e-5)
 
 
 def test_single_member_has_no_uncertainty_and_no_control(model, data, config):

@@ -44,7 +44,8 @@ def controlled_field_normalised(
     """
     z = model.encode_mean_normalised(x)
     plan = shoot(model, z, jnp.zeros((config.horizon, z.shape[0]), z.dtype), config, obstacle, optimizer)
-    return model.pushforward_normalised(z, model.latent_velocity(z) + applied_control(model, z, plan, config))
+    flow = model.latent_velocity(z)
+    return model.pushforward_normalised(z, flow + applied_control(plan, flow, config))
 
 
 def check_field_control(model: GCF, config, obstacle) -> None:

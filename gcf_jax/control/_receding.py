@@ -50,7 +50,7 @@ class RolloutResult(eqx.Module):
 def _advance(model, z, plan, config, obstacle, control, optimizer):
     if control:
         plan = shoot(model, z, plan, config, obstacle, optimizer)
-        u = applied_control(model, z, plan, config)
+        u = applied_control(plan, model.latent_velocity(z), config)
     else:
         u = jnp.zeros(z.shape, z.dtype)
     z_next = controlled_step(model, z, u, config.dt)

@@ -107,25 +107,27 @@ def shoot(model: GCF, z0, plan, config: ControlConfig, obstacle, optimizer):
         # A finite but huge gradient (far off the data) can overflow the update to inf, and
         # the norm clip below would turn inf into NaN: clip each component first.
         u = jnp.clip(jnp.where(jnp.isnan(u), 0.0, u), -config.u_max, config.u_max)
-        norm = jnp.linalg.norm(u, axis=-1, keepdims=True)
-        u = u * jnp.minimum(1.0, config.u_max / jnp.maximum(norm, 1e-12))
-        return u, state
+        return clip_norm(u, config.u_max), state
 
     plan, _ = jax.lax.fori_loop(0, config.iterations, iteration, (plan, opt.init(plan)))
     return plan
 
 
-def applied_control(model: GCF, z, plan, config: ControlConfig):
-    """The control that a step applies at the latent state `z` from its solved `plan`: the
-    plan's first control, scaled down to at most `config.u_relative · |f(z)|` (the latent
-    flow's speed, `GCF.latent_velocity`) when that bound is set. Unchecked, for compiled code."""
-    u = plan[0]
+def clip_norm(u, bound):
+    """`u` scaled along itself to norm at most `bound` (over its last axis)."""
+    norm = jnp.linalg.norm(u, axis=-1, keepdims=True)
+    return u * jnp.minimum(1.0, bound / jnp.maximum(norm, 1e-12))
+
+
+def applied_control(plan, flow, config: ControlConfig):
+    """The control that a step applies from its solved `plan`, where the latent flow's
+    velocity is `flow` (`GCF.latent_velocity(z)`): the plan's first control, scaled down to
+    at most `config.u_relative · |flow|` when that bound is set. Unchecked, for compiled code."""
     if config.u_relative is None:
-        return u
+        return plan[0]
     # The control may turn the latent flow but not outrun it: where the flow is slow (near
     # its attractor) so is the control.
-    bound = config.u_relative * jnp.linalg.norm(model.latent_velocity(z))
-    return u * jnp.minimum(1.0, bound / jnp.maximum(jnp.linalg.norm(u), 1e-12))
+    return clip_norm(plan[0], config.u_relative * jnp.linalg.norm(flow))
 
 
 @eqx.filter_jit

@@ -92,7 +92,8 @@ def trained(spec, run_dir, *, config, ensemble, root, seed=0):
 
 def end_speed(dataset) -> float:
     """The demonstrations' speed at their last state over their peak speed (median over
-    them): data that end moving leave a rollout run past their end off the data."""
+    them): data that end moving can leave a rollout run on past their end off the data
+    (`off_data_after_arrival`'s `near_end_fraction` says whether it does)."""
     d = dataset.dim
     speeds = [np.linalg.norm(np.asarray(x)[:, d : 2 * d], axis=1) for x in dataset.states]
     return float(np.median([v[-1] / v.max() for v in speeds if v.max() > 0]))
@@ -113,6 +114,7 @@ def measure(spec, run_dir, *, config, ensemble, root, seed=0):
         "convergence_ratio": result["convergence_ratio"],
         "convergence_ratio_control": result["convergence_ratio_control"],
         "convergence_arrival": result["convergence_arrival"],
+        "off_data_after_arrival": result["off_data_after_arrival"],
         "convergence_ratio_data_starts": result["convergence_ratio_data_starts"],
         "data_end_speed": end_speed(dataset),
         "grid_rollouts_finite": result["grid_rollouts_finite"],
@@ -236,10 +238,12 @@ def markdown(results, config, seeds: int = 1, out=None, ef_epochs: int | None = 
         "Euclideanizing-Flows code on the same demonstrations. From the data's starts: the "
         "same rollouts from each demonstration's first position, at rest, which bounds what "
         "the grid's ratio can be expected to reach; the data's end speed: the demonstrations' "
-        "final speed over their peak (median), the part of a rollout past the data's end "
-        "runs off them when it is high; steps off the data: the fraction of the grid rollouts' "
+        "final speed over their peak (median); steps off the data: the fraction of the grid rollouts' "
         "steps (N = 5, without control) before they first reach the data and after they have "
-        "reached them (`gcf.metrics.arrival`)." + over + port,
+        "reached them (`gcf.metrics.arrival`), and of the latter their median distance to the data "
+        "(normalised units; the band is 0.02) and the share nearest a sample in the last 10% of its "
+        "demonstration, which is high when rollouts leave the data by running on past their end "
+        "(`gcf.evaluate.off_data_after_arrival`)." + over + port,
         "",
         "| dataset | DTWD | ratio | ratio, control | N = 1: ratio, control | control's gain | "
         "ensemble's gain | σ_x rank corr. | controller's σ along rollouts: off / on data (floor) | "
@@ -265,6 +269,9 @@ def markdown(results, config, seeds: int = 1, out=None, ef_epochs: int | None = 
         end_text = f"{e['data_end_speed']:.2f}" if "data_end_speed" in e else "—"
         if "convergence_arrival" in e:
             off_text = f"{e['convergence_arrival']:.3f} / {gcf.evaluate.after_arrival(e):.3f}"
+            where = e.get("off_data_after_arrival")  # rows measured before it was recorded have none
+            if where:
+                off_text += f" (at {where['distance_median']:.3f}, {where['near_end_fraction']:.2f} near the end)"
         else:
             off_text = "—"
         lines.append(

@@ -169,6 +169,12 @@ def _print_evaluation(result):
 
         before, after = result["convergence_arrival"], after_arrival(result)
         print(f"  steps off the data, without control: {fmt(before, '.3f')} on the way to them, {fmt(after, '.3f')} after reaching them")
+        where = result.get("off_data_after_arrival")
+        if where and where["distance_median"] is not None and math.isfinite(where["distance_median"]):
+            print(
+                f"    those after: median distance to the data {fmt(where['distance_median'], '.3f')} (normalised), "
+                f"{fmt(where['near_end_fraction'], '.2f')} of them nearest the last 10% of a demonstration"
+            )
     if result.get("convergence_ratio_data_starts") is not None:
         print(f"  from the demonstrations' own starts (at rest): {fmt(result['convergence_ratio_data_starts'], '.3f')}")
     bad = result.get("reproductions_diverged", 0)

@@ -111,6 +111,7 @@ def rollout_duration(dataset) -> float:
 
 
 GRID_STEPS = 300  # samples of every grid rollout, over `rollout_duration`
+CONVERGENCE_EPS = 0.02  # the convergence ratio's band around the data (normalised units)
 
 
 # The quantile of the controller's uncertainty on the data above which it is penalised
@@ -196,7 +197,8 @@ def evaluate(
     `dtwd_normalised`, `dtwd_per_point`, `convergence_ratio`, `convergence_ratios`,
     `convergence_arrival` (the grid rollouts' mean `gcf.metrics.arrival`: the fraction of
     their steps spent on the way to the data; `1 - convergence_ratio - convergence_arrival`
-    is spent off the data after reaching them),
+    is spent off the data after reaching them), `off_data_after_arrival` (where those steps
+    are: `off_data_after_arrival`'s dict),
     `convergence_ratio_data_starts` (the same rollouts from `data_starts`: the
     demonstrations' first positions, at rest),
     `grid_rollouts_finite` (whether all are), `grid_rollouts_diverged` (how many are not:
@@ -230,11 +232,11 @@ def evaluate(
         ub = np.asarray(norm.denormalise_positions(b))
         dtw_user.append(metrics.dtwd(ua, ub))
         dtw_point.append(metrics.dtwd(ua, ub, per_point=True))
-    ratios, arrivals, finite_each = _rollout_ratios(model, dataset, grid_starts(dataset, n=grid, margin=margin))
+    ratios, arrivals, finite_each, off_after = _rollout_ratios(model, dataset, grid_starts(dataset, n=grid, margin=margin))
     finite = bool(np.all(finite_each))
     # The same rollouts from where the demonstrations start (at rest): the grid's ratio
     # cannot be expected above what the model scores from the data's own starts.
-    data_ratios, _, _ = _rollout_ratios(model, dataset, data_starts(dataset))
+    data_ratios, _, _, _ = _rollout_ratios(model, dataset, data_starts(dataset))
     extra = {}
     if control is not False and not isinstance(model, GCF):
         # The same keys for every model; the controller needs GCF's latent system.
@@ -266,6 +268,7 @@ def evaluate(
         "convergence_ratio": float(np.mean(ratios)),
         "convergence_ratios": [float(r) for r in ratios],
         "convergence_arrival": float(np.mean(arrivals)),
+        "off_data_after_arrival": off_after,
         "convergence_ratio_data_starts": float(np.mean(data_ratios)),
         "grid_rollouts_finite": finite,
         "grid_rollouts_diverged": int(np.sum(~finite_each)),
@@ -288,19 +291,47 @@ def data_starts(dataset) -> np.ndarray:
     return start_state(first, dataset=dataset, units="normalised")
 
 
-def _rollout_ratios(model, dataset, starts) -> tuple[list[float], list[float], np.ndarray]:
+def _rollout_ratios(model, dataset, starts) -> tuple[list[float], list[float], np.ndarray, dict]:
     """Convergence ratios and arrivals (`gcf.metrics.arrival`) of `evaluate`'s rollouts (no
-    control) from `starts`, and whether each rollout is finite."""
+    control) from `starts`, whether each rollout is finite, and where the finite ones are
+    off the data after they first reached them (`off_data_after_arrival`)."""
     ts = jnp.linspace(0.0, rollout_duration(dataset), GRID_STEPS)
     rollouts = np.asarray(predict_many(model, jnp.asarray(starts), ts))
     finite_each = np.all(np.isfinite(rollouts.reshape(len(rollouts), -1)), axis=1)
     # A rollout that leaves the maps' domain converges nowhere: ratio 0, never arrives.
-    ratios, arrivals = [], []
+    ratios, arrivals, distances, progress = [], [], [], []
     for r, ok in zip(rollouts, finite_each):
         q = r[:, : dataset.dim]
-        ratios.append(metrics.convergence_ratio(q, dataset.positions) if ok else 0.0)
-        arrivals.append(metrics.arrival(q, dataset.positions) if ok else 1.0)
-    return ratios, arrivals, finite_each
+        ratios.append(metrics.convergence_ratio(q, dataset.positions, eps=CONVERGENCE_EPS) if ok else 0.0)
+        arrivals.append(metrics.arrival(q, dataset.positions, eps=CONVERGENCE_EPS) if ok else 1.0)
+        if ok and arrivals[-1] < 1.0:
+            distance, along = metrics.nearest(q, dataset.positions)
+            after = np.arange(len(q)) >= round(arrivals[-1] * len(q))
+            off = after & (distance > CONVERGENCE_EPS)
+            distances.append(distance[off])
+            progress.append(along[off])
+    return ratios, arrivals, finite_each, off_data_after_arrival(distances, progress)
+
+
+def off_data_after_arrival(distances, progress, *, end: float = 0.9) -> dict:
+    """Where rollouts are off the data after they first reached them, from their off-data
+    steps' distances to the nearest demonstration point and that point's place along its
+    demonstration (`gcf.metrics.nearest`, one array per rollout).
+
+    **Returns:** a JSON-ready dict: `distance_median` and `distance_p90` of those steps
+    (normalised units) and `near_end_fraction`, the share of them whose nearest point lies in
+    the last `1 - end` of its demonstration: near 1 when the rollouts leave the data by
+    running on past their end, low when they run beside them. NaN where there are none.
+    """
+    distance = np.concatenate([np.ravel(d) for d in distances]) if distances else np.zeros(0)
+    along = np.concatenate([np.ravel(p) for p in progress]) if progress else np.zeros(0)
+    if len(distance) == 0:
+        return {"distance_median": float("nan"), "distance_p90": float("nan"), "near_end_fraction": float("nan")}
+    return {
+        "distance_median": float(np.median(distance)),
+        "distance_p90": float(np.quantile(distance, 0.9)),
+        "near_end_fraction": float(np.mean(along >= end)),
+    }
 
 
 def grid_finite(model: AbstractModel, dataset, *, n: int = 20, low: float = -1.0, high: float = 1.0) -> dict:
@@ -348,7 +379,7 @@ def generalisation(
     steps: int | None = None,
     config: ControlConfig | None = None,
     control: bool = True,
-    eps: float = 0.02,
+    eps: float = CONVERGENCE_EPS,
     batch: int = 25,
 ) -> dict:
     """Convergence ratios of rollouts from a grid of starts (paper Table 6).
@@ -423,7 +454,7 @@ def uncertainty_map(model: GCF, dataset, *, n: int = 60, margin: float = 0.25) -
     return {"positions": starts[:, :d], "sigma_x": sigma, "distance": distance, "spearman": float(rho)}
 
 
-def rollout_uncertainty(model: GCF, dataset, *, grid: int = 10, margin: float = 0.1, eps: float = 0.02) -> dict:
+def rollout_uncertainty(model: GCF, dataset, *, grid: int = 10, margin: float = 0.1, eps: float = CONVERGENCE_EPS) -> dict:
     """Whether the uncertainty-aware control can pull the grid's rollouts towards the data:
     the controller's uncertainty (`control_config`'s measure, `gcf.control.uncertainty`)
     along the rollouts of the convergence grid without control, split into the steps on the

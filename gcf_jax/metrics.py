@@ -1,4 +1,5 @@
-"""Evaluation metrics: DTW distance, convergence ratio and arrival, work and control energy.
+"""Evaluation metrics: DTW distance, convergence ratio, arrival and the nearest data point, work and
+control energy.
 
 All metrics take NumPy-compatible arrays and return Python floats; they are evaluation code,
 not part of any traced computation.
@@ -136,8 +137,25 @@ def arrival(trajectory: ArrayLike, demos: Sequence[ArrayLike] | np.ndarray, *, e
     return float(np.argmax(near) / len(near)) if near.any() else 1.0
 
 
-def _near_data(trajectory: ArrayLike, demos: Sequence[ArrayLike] | np.ndarray, eps: float) -> np.ndarray:
-    """Whether each step of `trajectory` lies within `eps` of the nearest demonstration point."""
+def nearest(trajectory: ArrayLike, demos: Sequence[ArrayLike] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each step of a rollout, the distance to the nearest demonstration point and where
+    that point lies along its demonstration.
+
+    **Arguments:**
+
+    - `trajectory`: `(T, d)` positions or `(T, 2d+1)` states (then `q = x[:, :d]` is used).
+    - `demos`: list of `(T_i, d)` demonstration positions (or one `(T, d)` array).
+
+    **Returns:** `(distance, progress)`, two `(T,)` arrays: the Euclidean distance to the
+    nearest demonstration point, and that point's index over its demonstration's last index
+    (0 at its first sample, 1 at its last; 0 for a one-sample demonstration). Where a rollout
+    leaves the data, `progress` near 1 says it runs on past their end, lower values that it
+    runs beside them.
+
+    ```python
+    distance, progress = gcf.metrics.nearest(rollout, dataset.positions)
+    ```
+    """
     if isinstance(demos, np.ndarray) and demos.ndim == 2:
         demos = [demos]
     if len(demos) == 0:
@@ -146,12 +164,19 @@ def _near_data(trajectory: ArrayLike, demos: Sequence[ArrayLike] | np.ndarray, e
     if first.ndim != 2:
         raise ValueError(f"`demos[0]` must have shape (T_i, d), got {first.shape}.")
     d = first.shape[1]
-    points = np.concatenate([_as_sequence(x, f"demos[{i}]", d=d) for i, x in enumerate(demos)])
+    demos = [_as_sequence(x, f"demos[{i}]", d=d) for i, x in enumerate(demos)]
+    along = np.concatenate([np.arange(len(x)) / max(len(x) - 1, 1) for x in demos])
+    q = _positions(trajectory, d)
+    distance, index = cKDTree(np.concatenate(demos)).query(q)
+    return distance, along[index]
+
+
+def _near_data(trajectory: ArrayLike, demos: Sequence[ArrayLike] | np.ndarray, eps: float) -> np.ndarray:
+    """Whether each step of `trajectory` lies within `eps` of the nearest demonstration point."""
     if not (np.isfinite(eps) and eps > 0):
         raise ValueError(f"`eps` must be finite and > 0, got {eps}.")
-    q = _positions(trajectory, d)
-    dist, _ = cKDTree(points).query(q)
-    return dist <= eps
+    distance, _ = nearest(trajectory, demos)
+    return distance <= eps
 
 
 def work(positions: ArrayLike, forces: ArrayLike) -> float:
@@ -196,4 +221,4 @@ def energy(controls: ArrayLike, times: ArrayLike) -> float:
     return float(np.trapezoid(np.sum(u**2, axis=-1), t))
 
 
-__all__ = ["convergence_ratio", "dtwd", "dtwd_per_point", "energy", "work"]
+__all__ = ["arrival", "convergence_ratio", "dtwd", "dtwd_per_point", "energy", "nearest", "work"]

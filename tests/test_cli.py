@@ -77,6 +77,11 @@ def test_evaluate_json(run_dir, capsys):
     code, out, _ = gcf_cli(capsys, "evaluate", run_dir, "--grid", "3", "--no-control")
     off = 1.0 - result["convergence_ratio"] - result["convergence_arrival"]
     assert code == 0 and f"{result['convergence_arrival']:.3f} on the way to them, {off:.3f} after reaching them" in out
+    where = result["off_data_after_arrival"]
+    assert set(where) == {"distance_median", "distance_p90", "near_end_fraction"}
+    if where["distance_median"] is not None:  # null when no rollout leaves the data after arriving
+        assert where["distance_median"] > 0.02 and 0.0 <= where["near_end_fraction"] <= 1.0
+        assert f"median distance to the data {where['distance_median']:.3f}" in out
     # The paper's latent uncertainty instead of the position's: the same rollouts without control.
     code, out, _ = gcf_cli(capsys, "evaluate", run_dir, "--json", "--grid", "3", "--uncertainty", "latent")
     latent = json.loads(out.strip().splitlines()[-1])

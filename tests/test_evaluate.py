@@ -55,6 +55,27 @@ def test_evaluate_with_and_without_control():
     arrivals = [gcf.metrics.arrival(r[:, :d], dataset.positions) for r in grid]
     assert plain["convergence_arrival"] == pytest.approx(np.mean(arrivals))
     assert 0.0 <= plain["convergence_arrival"] <= 1.0 - plain["convergence_ratio"] + 1e-12
+    # Where the steps off the data after arriving are, from the same rollouts.
+    distances, progress = [], []
+    for r in grid:
+        distance, along = gcf.metrics.nearest(r[:, :d], dataset.positions)
+        near = distance <= 0.02
+        if near.any():
+            off = (np.arange(len(r)) >= np.argmax(near)) & ~near
+            distances.append(distance[off])
+            progress.append(along[off])
+    assert plain["off_data_after_arrival"] == pytest.approx(
+        gcf.evaluate.off_data_after_arrival(distances, progress), nan_ok=True
+    )
+
+
+def test_off_data_after_arrival_summarises_the_steps():
+    summary = gcf.evaluate.off_data_after_arrival([np.array([0.03, 0.05]), np.array([0.04])], [np.array([0.95, 0.2]), np.array([0.5])])
+    assert summary["distance_median"] == pytest.approx(0.04)
+    assert summary["distance_p90"] == pytest.approx(np.quantile([0.03, 0.04, 0.05], 0.9))
+    assert summary["near_end_fraction"] == pytest.approx(1 / 3)
+    assert all(np.isnan(v) for v in gcf.evaluate.off_data_after_arrival([], []).values())
+    assert all(np.isnan(v) for v in gcf.evaluate.off_data_after_arrival([np.zeros(0)], [np.zeros(0)]).values())
 
 
 def test_uncertainty_map_ranks_distance():

@@ -79,6 +79,26 @@ def test_arrival_splits_the_steps_off_the_data():
         metrics.arrival(path, demos, eps=-1.0)
 
 
+def test_nearest_gives_distance_and_place_along_the_demonstration():
+    t = np.linspace(0, 1, 11)
+    demos = [np.stack([t, 0 * t], 1), np.stack([t, 1 + 0 * t], 1)[:6]]
+    # Beside the first demonstration's third sample, past the second's end, and on the first's last.
+    path = np.array([[0.2, 0.1], [0.9, 1.3], [1.0, 0.0]])
+    distance, progress = metrics.nearest(path, demos)
+    assert np.allclose(distance, [0.1, np.hypot(0.4, 0.3), 0.0])
+    assert np.allclose(progress, [0.2, 1.0, 1.0])
+    # States are accepted; the distances are those `convergence_ratio` thresholds.
+    states = np.concatenate([path, np.zeros((3, 3))], axis=1)
+    assert np.allclose(metrics.nearest(states, demos)[0], distance)
+    assert metrics.convergence_ratio(path, demos, eps=0.05) == np.mean(distance <= 0.05)
+    # One sample: its place is 0.
+    assert metrics.nearest(path, [np.zeros((1, 2))])[1].tolist() == [0.0, 0.0, 0.0]
+    with pytest.raises(ValueError, match="demos"):
+        metrics.nearest(path, [])
+    with pytest.raises(ValueError, match="trajectory"):
+        metrics.nearest(np.zeros((3, 4)), demos)
+
+
 def test_work_and_energy():
     q = np.linspace([0.0, 1.0, 2.0], [3.0, -1.0, 2.5], 17)
     f = np.array([0.5, 2.0, -1.0])

@@ -221,6 +221,11 @@ def markdown(results, config, seeds: int = 1, out=None, ef_epochs: int | None = 
         "epochs, the lowest-loss model kept, where the official code was not run."
         if has_port else ""
     )
+    measured = [r["ensemble"] for r in results.values() if "skipped" not in r]
+    unlocated = (
+        " Rows that give no distance were measured before it was recorded."
+        if any("off_data_after_arrival" not in e for e in measured) else ""
+    )
     default_out = ROOT / "benchmarks" / "results"
     if out is not None and pathlib.Path(out).resolve() != default_out:
         where = pathlib.Path(out).resolve()
@@ -243,7 +248,7 @@ def markdown(results, config, seeds: int = 1, out=None, ef_epochs: int | None = 
         "reached them (`gcf.metrics.arrival`), and of the latter their median distance to the data "
         "(normalised units; the band is 0.02) and the share nearest a sample in the last 10% of its "
         "demonstration, which is high when rollouts leave the data by running on past their end "
-        "(`gcf.evaluate.off_data_after_arrival`)." + over + port,
+        "(`gcf.evaluate.off_data_after_arrival`)." + unlocated + over + port,
         "",
         "| dataset | DTWD | ratio | ratio, control | N = 1: ratio, control | control's gain | "
         "ensemble's gain | σ_x rank corr. | controller's σ along rollouts: off / on data (floor) | "

@@ -388,10 +388,12 @@ def test_fit_and_reach_gives_means_and_spreads_over_seeds(bench):
     extra["convergence_arrival"] = 0.04
     text = fit_and_reach.markdown({"lasa:Leaf_2": {"ensemble": {**one, **extra}, "single": {**one, **extra}}}, config)
     assert "| 0.750, 0.750 | 0.50 | 0.040 / 0.060 | 100 |" in text
+    assert "Rows that give no distance were measured before it was recorded." in text
     # With where those after arriving are: their median distance and the share near the data's end.
     extra["off_data_after_arrival"] = {"distance_median": 0.027, "distance_p90": 0.05, "near_end_fraction": 0.1}
     text = fit_and_reach.markdown({"lasa:Leaf_2": {"ensemble": {**one, **extra}, "single": {**one, **extra}}}, config)
     assert "| 0.040 / 0.060 (at 0.027, 0.10 near the end) | 100 |" in text
+    assert "measured before it was recorded" not in text
 
 
 def test_fit_and_reach_measures_a_change_of_the_demo_configuration(bench, capsys):

@@ -230,8 +230,9 @@ def cmd_demo(args):
     unc = uncertainty_contrast(model, dataset)
     result["uncertainty"] = unc
     print(
-        f"sigma_x: {unc['sigma_x_train']:.3g} on the training states, "
-        f"{unc['sigma_x_outside']:.3g} at 0.5 outside the data (ratio {unc['ratio']:.3f})"
+        f"sigma_x at start states: {unc['sigma_x_starts']:.3g} on the demonstrations' positions, "
+        f"{unc['sigma_x_outside']:.3g} at 0.5 outside the data ({unc['start_ratio']:.3g}x); "
+        f"{unc['sigma_x_train']:.3g} on the moving training states, where nothing ties the members"
     )
     rank = uncertainty_map(model, dataset)["spearman"]
     result["sigma_x_spearman"] = rank

@@ -346,11 +346,28 @@ def grid_finite(model: AbstractModel, dataset, *, n: int = 20, low: float = -1.0
 
 
 def uncertainty_contrast(model: GCF, dataset, *, offset: float = 0.5, n: int = 64) -> dict:
-    """Mean `sigma_x` on the training states against its mean at positions `offset`
-    (normalised units) outside the data's bounding box (start states there, `grid_starts`)."""
+    """Mean `sigma_x` at start states on the demonstration positions and on the training
+    states themselves, against its mean at start states `offset` (normalised units) outside
+    the data's bounding box.
+
+    Start states (`gcf.canonical.start_state`: at rest, `s = s0`) are where a user starts a
+    skill and where the agreement term ties the members; the training states move, and with
+    the demo's training nothing ties the members there, so their `sigma_x` says nothing
+    about where the data are.
+
+    **Returns:** a JSON-ready dict: `sigma_x_starts` (on the demonstration positions),
+    `sigma_x_outside`, `start_ratio` (outside over on the data: above 1 when the uncertainty
+    rises away from them), `sigma_x_train` and `ratio` (training states over outside).
+
+    ```python
+    gcf.evaluate.uncertainty_contrast(model, dataset)["start_ratio"]
+    ```
+    """
     train = np.concatenate(dataset.states)
     on = float(jnp.mean(sigma_x_many(model, jnp.asarray(train))))
     pos = np.concatenate(dataset.positions)
+    starts = start_state(pos.astype(np.float32), dataset=dataset, units="normalised")
+    on_starts = float(jnp.mean(sigma_x_many(model, jnp.asarray(starts))))
     lo, hi = pos.min(0) - offset, pos.max(0) + offset
     # Points on the boundary of the box enlarged by `offset`.
     u = np.linspace(0.0, 1.0, n, endpoint=False)
@@ -367,7 +384,13 @@ def uncertainty_contrast(model: GCF, dataset, *, offset: float = 0.5, n: int = 6
         q = np.concatenate([lo[None] * np.ones((n, d)), hi[None] * np.ones((n, d))])
     off = start_state(q.astype(np.float32), dataset=dataset, units="normalised")
     out = float(jnp.mean(sigma_x_many(model, jnp.asarray(off))))
-    return {"sigma_x_train": on, "sigma_x_outside": out, "ratio": on / out if out > 0 else float("inf")}
+    return {
+        "sigma_x_starts": on_starts,
+        "sigma_x_outside": out,
+        "start_ratio": out / on_starts if on_starts > 0 else float("inf"),
+        "sigma_x_train": on,
+        "ratio": on / out if out > 0 else float("inf"),
+    }
 
 
 def generalisation(

@@ -78,6 +78,22 @@ def test_off_data_after_arrival_summarises_the_steps():
     assert all(np.isnan(v) for v in gcf.evaluate.off_data_after_arrival([np.zeros(0)], [np.zeros(0)]).values())
 
 
+def test_uncertainty_contrast_compares_start_states_on_and_off_the_data():
+    dataset, _ = synthetic()
+    model = gcf.GCF(2, key=jr.key(1), ensemble=3, num_flows=2, features=16)
+    unc = gcf.evaluate.uncertainty_contrast(model, dataset, n=4)
+    # On the data: the mean at the start states of every demonstration position.
+    positions = np.concatenate(dataset.positions).astype(np.float32)
+    starts = gcf.canonical.start_state(positions, dataset=dataset, units="normalised")
+    expected = np.mean(gcf.evaluate.sigma_x_many(model, jnp.asarray(starts)))
+    assert unc["sigma_x_starts"] == pytest.approx(float(expected), rel=1e-5)
+    assert unc["start_ratio"] == pytest.approx(unc["sigma_x_outside"] / unc["sigma_x_starts"])
+    assert unc["ratio"] == pytest.approx(unc["sigma_x_train"] / unc["sigma_x_outside"])
+    # A one-member model has no spread anywhere.
+    one = gcf.GCF(2, key=jr.key(1), ensemble=1, num_flows=2, features=16)
+    assert gcf.evaluate.uncertainty_contrast(one, dataset, n=4)["sigma_x_starts"] == 0.0
+
+
 def test_uncertainty_map_ranks_distance():
     dataset, _ = synthetic()
     model = gcf.GCF(2, key=jr.key(1), ensemble=3, num_flows=2, features=16)

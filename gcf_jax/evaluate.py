@@ -291,6 +291,13 @@ def data_starts(dataset) -> np.ndarray:
     return start_state(first, dataset=dataset, units="normalised")
 
 
+def position_starts(dataset) -> np.ndarray:
+    """Start states at every demonstration position, at rest, with the action `s0`
+    (`gcf.canonical.start_state`, normalised units): where the ensemble's uncertainty on the
+    data is measured. `(total samples, 2d+1)`."""
+    return start_state(np.concatenate(dataset.positions).astype(np.float32), dataset=dataset, units="normalised")
+
+
 def _rollout_ratios(model, dataset, starts) -> tuple[list[float], list[float], np.ndarray, dict]:
     """Convergence ratios and arrivals (`gcf.metrics.arrival`) of `evaluate`'s rollouts (no
     control) from `starts`, whether each rollout is finite, and where the finite ones are
@@ -306,8 +313,8 @@ def _rollout_ratios(model, dataset, starts) -> tuple[list[float], list[float], n
         arrivals.append(metrics.arrival(q, dataset.positions, eps=CONVERGENCE_EPS) if ok else 1.0)
         if ok and arrivals[-1] < 1.0:
             distance, along = metrics.nearest(q, dataset.positions)
-            after = np.arange(len(q)) >= round(arrivals[-1] * len(q))
-            off = after & (distance > CONVERGENCE_EPS)
+            near = distance <= CONVERGENCE_EPS
+            off = (np.arange(len(q)) >= np.argmax(near)) & ~near
             distances.append(distance[off])
             progress.append(along[off])
     return ratios, arrivals, finite_each, off_data_after_arrival(distances, progress)
@@ -323,8 +330,8 @@ def off_data_after_arrival(distances, progress, *, end: float = 0.9) -> dict:
     the last `1 - end` of its demonstration: near 1 when the rollouts leave the data by
     running on past their end, low when they run beside them. NaN where there are none.
     """
-    distance = np.concatenate([np.ravel(d) for d in distances]) if distances else np.zeros(0)
-    along = np.concatenate([np.ravel(p) for p in progress]) if progress else np.zeros(0)
+    distance = np.concatenate([np.zeros(0), *map(np.ravel, distances)])
+    along = np.concatenate([np.zeros(0), *map(np.ravel, progress)])
     if len(distance) == 0:
         return {"distance_median": float("nan"), "distance_p90": float("nan"), "near_end_fraction": float("nan")}
     return {
@@ -366,8 +373,7 @@ def uncertainty_contrast(model: GCF, dataset, *, offset: float = 0.5, n: int = 6
     train = np.concatenate(dataset.states)
     on = float(jnp.mean(sigma_x_many(model, jnp.asarray(train))))
     pos = np.concatenate(dataset.positions)
-    starts = start_state(pos.astype(np.float32), dataset=dataset, units="normalised")
-    on_starts = float(jnp.mean(sigma_x_many(model, jnp.asarray(starts))))
+    on_starts = float(jnp.mean(sigma_x_many(model, jnp.asarray(position_starts(dataset)))))
     lo, hi = pos.min(0) - offset, pos.max(0) + offset
     # Points on the boundary of the box enlarged by `offset`.
     u = np.linspace(0.0, 1.0, n, endpoint=False)
@@ -465,13 +471,12 @@ def uncertainty_map(model: GCF, dataset, *, n: int = 60, margin: float = 0.25) -
     **Returns:** a dict with `positions` `(n², d)`, `sigma_x` `(n²,)`, `distance` `(n²,)` and
     `spearman` (a float).
     """
-    from scipy.spatial import cKDTree
     from scipy.stats import spearmanr
 
     starts = grid_starts(dataset, n=n, margin=margin)
     sigma = np.asarray(sigma_x_many(model, jnp.asarray(starts)))
     d = dataset.dim
-    distance, _ = cKDTree(np.concatenate(dataset.positions)).query(starts[:, :d])
+    distance, _ = metrics.nearest(starts[:, :d], dataset.positions)
     finite = np.isfinite(sigma)
     rho = spearmanr(sigma[finite], distance[finite]).statistic if finite.sum() > 2 else float("nan")
     return {"positions": starts[:, :d], "sigma_x": sigma, "distance": distance, "spearman": float(rho)}
@@ -497,7 +502,6 @@ def rollout_uncertainty(model: GCF, dataset, *, grid: int = 10, margin: float = 
     gcf.evaluate.rollout_uncertainty(model, dataset)["off_data_median"]
     ```
     """
-    from scipy.spatial import cKDTree
     from scipy.stats import spearmanr
 
     check_type("model", model, GCF, "gcf.GCF")
@@ -510,7 +514,7 @@ def rollout_uncertainty(model: GCF, dataset, *, grid: int = 10, margin: float = 
     q = np.asarray(result.states[..., :d]).reshape(-1, d)
     sigma = np.asarray(result.sigma).reshape(-1)
     ok = np.all(np.isfinite(q), axis=1) & np.isfinite(sigma)
-    distance, _ = cKDTree(np.concatenate(dataset.positions)).query(q[ok])
+    distance, _ = metrics.nearest(q[ok], dataset.positions)
     on, off = sigma[ok][distance <= eps], sigma[ok][distance > eps]
     median = lambda a: float(np.median(a)) if len(a) else float("nan")
     varies = len(distance) > 1 and np.ptp(distance) > 0 and np.ptp(sigma[ok]) > 0

@@ -68,10 +68,9 @@ def uncertainty_floor(model: GCF, dataset, *, quantile: float = 0.95, uncertaint
         )
     if uncertainty == "position":
         # The uncertainty map's own batched program: the floor compiles nothing new.
-        from ..evaluate import sigma_x_many
+        from ..evaluate import position_starts, sigma_x_many
 
-        starts = start_state(states[:, : model.d], dataset=dataset, units="normalised")
-        sigma = np.asarray(sigma_x_many(model, jnp.asarray(starts)))
+        sigma = np.asarray(sigma_x_many(model, jnp.asarray(position_starts(dataset))))
     else:
         sigma = np.asarray(_sigma_z_on_states(model, jnp.asarray(states)))
     finite = np.isfinite(sigma)

@@ -232,7 +232,17 @@ def _start_states(batch: Batch, q: Float[Array, "S d"]) -> Float[Array, "S D"]:
     return jnp.concatenate([q, jnp.zeros_like(q), s0], axis=-1)
 
 
-def _reach_query(model: GCF, batch: Batch, key, starts, steps, margin) -> _Query:
+def _reach_score(dist2, scale):
+    # The squared distance, or with `scale > 0` its pseudo-Huber form `2δ²(√(1 + d²/δ²) - 1)`:
+    # the same near the data, growing only as `2δ d` far from them, so that the steps just
+    # outside the convergence band weigh as much against the long way in as they do in
+    # the convergence ratio.
+    if not scale:
+        return dist2
+    return 2 * scale**2 * (jnp.sqrt(1 + dist2 / scale**2) - 1)
+
+
+def _reach_query(model: GCF, batch: Batch, key, starts, steps, margin, scale=0.0) -> _Query:
     d, D = model.d, batch.states.shape[-1]
     q_data = batch.states[..., :d].reshape(-1, d)
     valid = batch.mask.reshape(-1)
@@ -249,17 +259,19 @@ def _reach_query(model: GCF, batch: Batch, key, starts, steps, margin) -> _Query
     def score(x):
         q = jnp.mean(x, axis=0)[:, :d]
         dist2 = jnp.sum((q[:, None, :] - q_data[None, :, :]) ** 2, axis=-1)
-        return jnp.mean(jnp.min(jnp.where(valid[None, :], dist2, jnp.inf), axis=1))
+        return jnp.mean(_reach_score(jnp.min(jnp.where(valid[None, :], dist2, jnp.inf), axis=1), scale))
 
     return _Query(_start_states(batch, q0), latent, score)
 
 
 def reach_loss(
     model: GCF, batch: Batch, key: PRNGKeyArray, *, starts: Integer = 16, steps: Integer = 60,
-    margin: Real = REACH_MARGIN,
+    margin: Real = REACH_MARGIN, scale: Real = 0.0,
 ) -> Float[Array, ""]:
     """Mean squared distance to the nearest demonstration position along the model's
-    predictions from random starts (`TrainConfig.w_reach`).
+    predictions from random starts (`TrainConfig.w_reach`); with `scale = δ > 0` its
+    pseudo-Huber form `2δ²(√(1 + d²/δ²) - 1)`, the same near the data and linear far from
+    them (`TrainConfig.reach_scale`).
 
     `starts` positions are drawn uniformly in the data's bounding box enlarged by `margin`,
     at rest and with the demonstrations' mean initial action (start states built like
@@ -267,7 +279,8 @@ def reach_loss(
     `steps` steps. The term is small when rollouts from anywhere near the data join it soon
     and stay on it: a smooth stand-in for the convergence ratio.
     """
-    return _ask(model, [_reach_query(model, batch, key, starts, steps, margin)])[0]
+    check_nonnegative(scale=scale)
+    return _ask(model, [_reach_query(model, batch, key, starts, steps, margin, scale)])[0]
 
 
 def _agreement_query(model: GCF, batch: Batch, key, starts) -> _Query:
@@ -323,6 +336,7 @@ class LossWeights:
     w_reach: Real = 0.0
     reach_starts: Integer = 16
     reach_steps: Integer = 60
+    reach_scale: Real = 0.0
     w_spread: Real = 0.0
     w_agree: Real = 0.0
     agree_starts: Integer = 64
@@ -333,7 +347,7 @@ class LossWeights:
         check_nonnegative(
             w_x=self.w_x, w_z=self.w_z, w_q=self.w_q, w_p=self.w_p, w_s=self.w_s,
             w_goal=self.w_goal, w_reach=self.w_reach, w_spread=self.w_spread,
-            w_agree=self.w_agree,
+            w_agree=self.w_agree, reach_scale=self.reach_scale,
         )
         check_choice("decoders", self.decoders, DECODERS)
         check_count(
@@ -379,7 +393,7 @@ class GCFLoss(LossWeights):
         if shared is None:  # eq. 10 on its own pass; the other terms still share theirs
             shared, loss = [], gcf_loss(model, batch, decoders, horizon, **weights)
         if self.w_reach:
-            query = _reach_query(model, batch, k_reach, self.reach_starts, self.reach_steps, REACH_MARGIN)
+            query = _reach_query(model, batch, k_reach, self.reach_starts, self.reach_steps, REACH_MARGIN, self.reach_scale)
             shared.append((self.w_reach, query))
         if self.w_agree:
             shared.append((self.w_agree, _agreement_query(model, batch, k_agree, self.agree_starts)))

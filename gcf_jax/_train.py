@@ -30,10 +30,13 @@ from jaxtyping import Array
 from ._batch import make_batch
 from ._checkpoint import load_state, save_state
 from ._checks import (
-    Integer, Real, as_bool, as_float, as_int, as_seed, python_scalars,
+    Integer, Real, as_bool, as_float, as_int, as_seed, check_choice, python_scalars,
 )  # fmt: skip
 from ._loss import LossWeights, default_loss
 from .nn import trainable
+
+# What a skipped step goes back to (`TrainConfig.rollback`).
+ROLLBACKS = ("params", "state")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +67,11 @@ class TrainConfig(LossWeights):
       the rate stays). A step from the best parameters at the rate that left them can
       climb the same way: without a cut, a run can alternate between them and a skipped
       step. It scales the plateau rule's factor in the optimiser's state (`make_optimizer`).
+    - `rollback`: what a skipped step goes back to. `"params"` (default): the best
+      parameters, with the optimiser's current state. `"state"`: the best parameters with
+      the optimiser's state they had (Adam's moments and the plateau rule's state). After
+      an excursion Adam's moments point along it, so from the best parameters with the
+      current state the next steps climb the same way again (docs/guide.md).
     - `w_x`, `w_z`, `w_q`, `w_p`, `w_s`, `w_goal`, `decoders`: the terms of GCF's loss
       (`gcf.GCFLoss`; other models' losses ignore them).
     - `w_x`, `w_z`: weights of the ambient and latent terms of eq. 10 (paper: 1, 0.01).
@@ -98,6 +106,9 @@ class TrainConfig(LossWeights):
       default 0): each epoch, the predictions from `reach_starts` random start states in the
       data's box, over 1.5× the longest demonstration in `reach_steps` steps, are pulled
       towards the nearest demonstration position.
+    - `reach_scale`: the reach term scores the squared distance (default 0), or with `δ > 0`
+      its pseudo-Huber form `2δ²(√(1 + d²/δ²) - 1)`: the same near the data, linear beyond
+      `δ`, so that steps just outside the data weigh more against the way in.
     - `w_spread` (with `decoders="all"` or `"mean"`): weight of the members' variance about their mean
       decoding of the latent path (default 0).
     - `w_agree`, `agree_starts`: weight of the agreement term (`gcf.agreement_loss`, default
@@ -137,6 +148,7 @@ class TrainConfig(LossWeights):
     max_loss: Real = 1e3
     max_rise: Real = math.inf
     skip_factor: Real = 1.0
+    rollback: str = "params"
     horizon: Integer | None = None
     horizon_final: Integer | None = None
     horizon_epochs: Integer = 0
@@ -168,6 +180,7 @@ class TrainConfig(LossWeights):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > low:
                 raise ValueError(f"`{name}` must be a number > {low} (inf: no limit), got {getattr(self, name)!r}.")
             checked[name] = float(value)
+        check_choice("rollback", checked["rollback"], ROLLBACKS)
         checked["seed"] = as_seed("seed", checked["seed"])
         for name in ("keep_best", "progress"):
             checked[name] = as_bool(name, checked[name])
@@ -243,16 +256,18 @@ class TrainState(eqx.Module):
     best: eqx.Module  # the parameters with the lowest loss so far, that loss and its epoch
     best_loss: Array
     best_epoch: Array
+    # The optimiser's state beside `best` (`rollback="state"`), else None.
+    best_opt_state: tuple | None = None
 
 
 def train_chunk(state: TrainState, static, batch, horizons, epochs, loss, optimizer, limits, shooting):
     """`len(horizons)` epochs of `fit`, as one `lax.scan` (compiled by `fit`).
 
-    `loss`, `optimizer`, `limits` (`(max_loss, max_rise, skip_factor)` of `TrainConfig`)
+    `loss`, `optimizer`, `limits` (`(max_loss, max_rise, skip_factor, rollback)` of `TrainConfig`)
     and `shooting` are static: runs that share them (and the model's structure and the
     data's shapes) share one compilation.
     """
-    max_loss, max_rise, skip_factor = limits
+    max_loss, max_rise, skip_factor, rollback = limits
 
     def loss_fn(params, key, horizon):
         # Without shooting the horizon is static: the loss then skips what it does not need.
@@ -277,7 +292,12 @@ def train_chunk(state: TrainState, static, batch, horizons, epochs, loss, optimi
         back = active & (state.best_epoch >= 0)
         restart = jax.tree.map(lambda b, p: jnp.where(back, b, p), state.best, state.params)
         params = keep(params, restart)
-        opt_state = keep(opt_state, state.opt_state)
+        if rollback == "state":
+            # The moments of an excursion point along it: go back to the best state too.
+            back_opt = jax.tree.map(lambda b, o: jnp.where(back, b, o), state.best_opt_state, state.opt_state)
+            opt_state = keep(opt_state, back_opt)
+        else:
+            opt_state = keep(opt_state, state.opt_state)
         lr_scale = optax.tree_utils.tree_get(opt_state, "scale")
         if skip_factor != 1.0:
             if lr_scale is None:  # raised while tracing: once, before the first step
@@ -292,10 +312,13 @@ def train_chunk(state: TrainState, static, batch, horizons, epochs, loss, optimi
         # `value` is the loss of the parameters before this step's update.
         better = ok & (value < state.best_loss)
         best = jax.tree.map(lambda a, b: jnp.where(better, a, b), state.params, state.best)
+        best_opt = state.best_opt_state
+        if best_opt is not None:
+            best_opt = jax.tree.map(lambda a, b: jnp.where(better, a, b), state.opt_state, best_opt)
         new = TrainState(
             params, opt_state, key, state.epoch + active.astype(state.epoch.dtype), best,
             jnp.where(better, value, state.best_loss),
-            jnp.where(better, state.epoch, state.best_epoch),
+            jnp.where(better, state.epoch, state.best_epoch), best_opt,
         )  # fmt: skip
         return new, (value, ok, lr_scale)
 
@@ -305,9 +328,10 @@ def train_chunk(state: TrainState, static, batch, horizons, epochs, loss, optimi
 _run_chunk = eqx.filter_jit(train_chunk)
 
 
-def init_state(model, optimizer, seed) -> tuple[TrainState, eqx.Module]:
+def init_state(model, optimizer, seed, rollback: str = "params") -> tuple[TrainState, eqx.Module]:
     """The train state of `model` at epoch 0 and the model's static part: what `fit` (and
-    `fit_trials`, vmapped over trials) carries through `train_chunk`. `seed` may be traced."""
+    `fit_trials`, vmapped over trials) carries through `train_chunk`. `seed` may be traced;
+    `rollback="state"` carries the optimiser's state beside the best parameters."""
     # A normaliser is part of a model but is fitted to the data, never trained.
     spec = trainable(model)
     if hasattr(model, "normaliser"):
@@ -316,7 +340,8 @@ def init_state(model, optimizer, seed) -> tuple[TrainState, eqx.Module]:
     opt_state = optimizer.init(params)
     zero = jnp.zeros((), jnp.int32)
     inf = jnp.asarray(jnp.inf, jax.tree.leaves(params)[0].dtype)
-    state = TrainState(params, opt_state, jr.PRNGKey(seed), zero, params, inf, zero - 1)
+    best_opt = opt_state if rollback == "state" else None
+    state = TrainState(params, opt_state, jr.PRNGKey(seed), zero, params, inf, zero - 1, best_opt)
     return state, static
 
 
@@ -411,7 +436,7 @@ def chunk_horizons(config: TrainConfig, epoch: int, length: int) -> Array:
 def chunk_statics(config: TrainConfig, loss, optimizer) -> tuple:
     """The static arguments of `train_chunk` after `epochs`: runs that share them share one
     compilation."""
-    limits = (float(config.max_loss), float(config.max_rise), float(config.skip_factor))
+    limits = (float(config.max_loss), float(config.max_rise), float(config.skip_factor), config.rollback)
     return (loss, optimizer, limits, config.horizon is not None)
 
 
@@ -476,7 +501,7 @@ def fit(
     if checkpoint_every is not None and checkpoint is None:
         raise ValueError("`checkpoint_every` needs `checkpoint`, the directory to save to.")
     model, batch, loss, optimizer = prepare(model, dataset, config, loss, optimizer)
-    state, static = init_state(model, optimizer, config.seed)
+    state, static = init_state(model, optimizer, config.seed, config.rollback)
     history = {"loss": [], "skipped": [], "lr": [], "time": [], "epoch": []}
     if resume is not None:
         state, history = load_state(resume, state)

@@ -246,7 +246,7 @@ def fit_trials(
                 f"steps, state), `datasets[0]` one of {batch0.states.shape}; expected equally many "
                 "demonstrations of one dimension."
             )
-    states, statics = zip(*(init_state(m, optimizer, s) for (m, *_), s in zip(prepared, seeds)))
+    states, statics = zip(*(init_state(m, optimizer, s, config.rollback) for (m, *_), s in zip(prepared, seeds)))
     # The member axis is sharded where the mesh has one that divides the ensemble.
     ensemble = models[0].ensemble if isinstance(models[0], GCF) else None
     split = mesh is not None and mesh.shape.get(MEMBERS, 1) > 1

@@ -111,6 +111,16 @@ def test_reach_term_is_the_distance_of_predictions_to_the_data(data):
         path = np.asarray(model.predict_normalised(x0, ts))[:, :2]
         expected.append(np.min(np.sum((path[:, None] - q[None]) ** 2, -1), axis=1))
     assert np.isclose(value, np.mean(expected), rtol=1e-4)
+    # Its pseudo-Huber form: the same distances, scored 2δ²(√(1 + d²/δ²) - 1).
+    delta = 0.05
+    huber = float(gcf.reach_loss(model, batch, key, starts=3, steps=5, margin=0.1, scale=delta))
+    d2 = np.concatenate(expected)
+    assert np.isclose(huber, np.mean(2 * delta**2 * (np.sqrt(1 + d2 / delta**2) - 1)), rtol=1e-4)
+    assert huber < value
+    with pytest.raises(ValueError, match="scale"):
+        gcf.reach_loss(model, batch, key, scale=-1.0)
+    with pytest.raises(ValueError, match="reach_scale"):
+        gcf.GCFLoss(reach_scale=-0.1)
     # As a term of the training loss: `w_reach` adds it.
     plain = gcf.GCFLoss(decoders="all", w_z=0.0)
     with_reach = gcf.GCFLoss(decoders="all", w_z=0.0, w_reach=2.0)
@@ -189,3 +199,11 @@ def test_the_training_loss_is_the_sum_of_its_terms(data):
             + 0.7 * gcf.agreement_loss(model, batch, k_agree, starts=5)
         )
         assert np.isclose(float(loss(model, batch, key, None)), float(expected), rtol=1e-5)
+    # The reach term's pseudo-Huber form goes through the same shared pass.
+    loss = gcf.GCFLoss(decoders="mean", w_z=0.0, w_p=0.1, reach_scale=0.03, **weights)
+    expected = (
+        gcf.gcf_loss(model, batch, None, None, w_z=0.0, parts=(1.0, 0.1, 1.0), w_goal=0.3, stride=2, prediction=True)
+        + 0.5 * gcf.reach_loss(model, batch, k_reach, starts=3, steps=4, scale=0.03)
+        + 0.7 * gcf.agreement_loss(model, batch, k_agree, starts=5)
+    )
+    assert np.isclose(float(loss(model, batch, key, None)), float(expected), rtol=1e-5)

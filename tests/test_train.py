@@ -191,6 +191,23 @@ def test_a_skipped_step_goes_back_to_the_best_parameters(factor, rules):
     assert np.all(losses[~skipped] < 10 * losses[0])  # no jumped loss was accepted
 
 
+@pytest.mark.parametrize("rollback", ["params", "state"])
+def test_rollback_state_goes_back_to_the_optimiser_state_of_the_best_parameters(rollback):
+    # After a skip both rollbacks evaluate the best parameters again. With "state" the next
+    # step is the one that first left them (the same moments; this loss draws nothing),
+    # with "params" it is taken with the excursion's moments.
+    rules = {"max_loss": float("inf"), "max_rise": 10.0, "rollback": rollback}
+    history = _jumping_run(100.0, **rules)
+    skipped = np.asarray(history["skipped"])
+    losses = np.asarray(history["loss"])
+    first = int(np.argmax(skipped))
+    assert skipped.any() and first + 2 < len(losses), skipped
+    best = int(np.argmin(np.where(skipped[:first], np.inf, losses[:first])))
+    np.testing.assert_allclose(losses[first + 1], losses[best], rtol=1e-6)
+    replayed = np.isclose(losses[first + 2], losses[best + 1], rtol=1e-6)
+    assert replayed == (rollback == "state"), (losses[first + 2], losses[best + 1])
+
+
 def test_each_skipped_step_cuts_the_rate_by_skip_factor():
     rules = {"max_loss": float("inf"), "max_rise": 10.0, "skip_factor": 0.5}
     history = _jumping_run(100.0, **rules)

@@ -64,11 +64,14 @@ _CONFIGURATIONS = {
     # the reach term trains the predictions from random starts at rest to join the data;
     # the agreement term ties the members where a start lies on the data; every second
     # state is compared (LASA's 250 per demonstration are dense: 223 mm against 221 on
-    # Leaf_2, in 206 s instead of 325).
+    # Leaf_2, in 206 s instead of 325). A step whose loss is 10 times the lowest so far is
+    # skipped, and the run goes back to the best parameters with the optimiser state they
+    # had, at half the rate: at this rate the full-batch loss climbs away from its best now
+    # and then, and the moments built on the climb would take it there again.
     "demo": dict(
         epochs=650, lr=1e-2, chunk=25, decoders="mean", keep_best=True,
         w_z=0.0, w_p=0.01, w_s=0.1, w_goal=0.1, w_reach=0.5, reach_starts=8, reach_steps=30,
-        w_agree=1.0, stride=2,
+        w_agree=1.0, stride=2, max_rise=10.0, skip_factor=0.5, rollback="state",
     ),
     # The paper's Algorithm 2 (decoders drawn with replacement) with eq. 10's latent term,
     # on the demo's schedule.

@@ -406,16 +406,16 @@ def test_fit_and_reach_measures_a_change_of_the_demo_configuration(bench, capsys
     demo = configuration("demo")
     # What the driver sets itself is not a change; a field that `--set` changed is.
     assert fit_and_reach.config_changes(dataclasses.replace(demo, epochs=4, chunk=2, progress=False)) == {}
-    config = dataclasses.replace(demo, max_rise=10.0, decoders="all")
-    assert fit_and_reach.config_changes(config) == {"decoders": "all", "max_rise": 10.0}
+    config = dataclasses.replace(demo, max_rise=20.0, decoders="all")
+    assert fit_and_reach.config_changes(config) == {"decoders": "all", "max_rise": 20.0}
     row = {
         "ensemble": 5, "units": "mm", "dtwd_mean": 200.0, "dtwd_std": 30.0, "convergence_ratio": 0.9,
         "convergence_ratio_control": 0.9, "grid_rollouts_finite": True, "train_seconds": 100.0,
     }  # fmt: skip
     text = fit_and_reach.markdown({"lasa:Leaf_2": {"ensemble": row, "single": row}}, config)
-    assert "`python benchmarks/fit_and_reach.py --set decoders=all --set max_rise=10.0 --datasets lasa:Leaf_2`" in text
-    assert "defaults with `decoders=all`, `max_rise=10.0` on each dataset" in text
-    assert fit_and_reach.run_settings(config)["config"]["max_rise"] == 10.0
+    assert "`python benchmarks/fit_and_reach.py --set decoders=all --set max_rise=20.0 --datasets lasa:Leaf_2`" in text
+    assert "defaults with `decoders=all`, `max_rise=20.0` on each dataset" in text
+    assert fit_and_reach.run_settings(config)["config"]["max_rise"] == 20.0
     for bad, match in [("max_rise", "FIELD=VALUE"), ("width=3", "FIELD=VALUE"), ("seed=1", "FIELD=VALUE"),
                        ("max_rise=0.5", "`max_rise`")]:  # fmt: skip
         with pytest.raises(SystemExit):

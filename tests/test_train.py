@@ -208,6 +208,21 @@ def test_rollback_state_goes_back_to_the_optimiser_state_of_the_best_parameters(
     assert replayed == (rollback == "state"), (losses[first + 2], losses[best + 1])
 
 
+def test_a_run_with_rollback_state_resumes_exactly(tmp_path):
+    # The optimiser state kept beside the best parameters is part of the checkpoint.
+    data = gcf.data.damped_oscillator(num_trajectories=2, duration=2.0, dt=0.1)
+    model = gcf.GCF(1, key=jr.key(0), ensemble=2, num_flows=2, features=8)
+    rules = dict(max_loss=float("inf"), max_rise=10.0, skip_factor=0.5, rollback="state")
+    config = gcf.TrainConfig(epochs=30, chunk=10, lr=0.05, progress=False, **rules)
+    loss = Jumping(limit=float(_weights_sq(model)) * 1.001, factor=100.0)
+    full, full_hist = gcf.fit(model, data, config, loss=loss)
+    gcf.fit(model, data, dataclasses.replace(config, epochs=10), loss=loss, checkpoint=tmp_path / "ckpt")
+    resumed, hist = gcf.fit(model, data, config, loss=loss, resume=tmp_path / "ckpt")
+    assert np.any(full_hist["skipped"][10:])
+    np.testing.assert_allclose(hist["loss"], full_hist["loss"], rtol=1e-6)
+    assert tree_allclose(resumed, full, rtol=1e-6, atol=1e-7)
+
+
 def test_each_skipped_step_cuts_the_rate_by_skip_factor():
     rules = {"max_loss": float("inf"), "max_rise": 10.0, "skip_factor": 0.5}
     history = _jumping_run(100.0, **rules)

@@ -263,11 +263,11 @@ class TrainState(eqx.Module):
 def train_chunk(state: TrainState, static, batch, horizons, epochs, loss, optimizer, limits, shooting):
     """`len(horizons)` epochs of `fit`, as one `lax.scan` (compiled by `fit`).
 
-    `loss`, `optimizer`, `limits` (`(max_loss, max_rise, skip_factor, rollback)` of `TrainConfig`)
+    `loss`, `optimizer`, `limits` (`(max_loss, max_rise, skip_factor)` of `TrainConfig`)
     and `shooting` are static: runs that share them (and the model's structure and the
     data's shapes) share one compilation.
     """
-    max_loss, max_rise, skip_factor, rollback = limits
+    max_loss, max_rise, skip_factor = limits
 
     def loss_fn(params, key, horizon):
         # Without shooting the horizon is static: the loss then skips what it does not need.
@@ -290,14 +290,12 @@ def train_chunk(state: TrainState, static, batch, horizons, epochs, loss, optimi
         # below `max_loss` can already have thrown them there): go back to the best ones,
         # or every later step would start from them and be skipped too.
         back = active & (state.best_epoch >= 0)
-        restart = jax.tree.map(lambda b, p: jnp.where(back, b, p), state.best, state.params)
-        params = keep(params, restart)
-        if rollback == "state":
-            # The moments of an excursion point along it: go back to the best state too.
-            back_opt = jax.tree.map(lambda b, o: jnp.where(back, b, o), state.best_opt_state, state.opt_state)
-            opt_state = keep(opt_state, back_opt)
-        else:
-            opt_state = keep(opt_state, state.opt_state)
+        back_to = lambda best, now: jax.tree.map(lambda b, n: jnp.where(back, b, n), best, now)
+        params = keep(params, back_to(state.best, state.params))
+        # With `rollback="state"` the best parameters' optimiser state is carried: the
+        # moments of an excursion point along it, so go back to that state too.
+        opt_from = state.opt_state if state.best_opt_state is None else back_to(state.best_opt_state, state.opt_state)
+        opt_state = keep(opt_state, opt_from)
         lr_scale = optax.tree_utils.tree_get(opt_state, "scale")
         if skip_factor != 1.0:
             if lr_scale is None:  # raised while tracing: once, before the first step
@@ -311,10 +309,9 @@ def train_chunk(state: TrainState, static, batch, horizons, epochs, loss, optimi
             lr_scale = jnp.ones((), value.dtype)
         # `value` is the loss of the parameters before this step's update.
         better = ok & (value < state.best_loss)
-        best = jax.tree.map(lambda a, b: jnp.where(better, a, b), state.params, state.best)
-        best_opt = state.best_opt_state
-        if best_opt is not None:
-            best_opt = jax.tree.map(lambda a, b: jnp.where(better, a, b), state.opt_state, best_opt)
+        if_better = lambda now, best: jax.tree.map(lambda a, b: jnp.where(better, a, b), now, best)
+        best = if_better(state.params, state.best)
+        best_opt = None if state.best_opt_state is None else if_better(state.opt_state, state.best_opt_state)
         new = TrainState(
             params, opt_state, key, state.epoch + active.astype(state.epoch.dtype), best,
             jnp.where(better, value, state.best_loss),
@@ -436,7 +433,7 @@ def chunk_horizons(config: TrainConfig, epoch: int, length: int) -> Array:
 def chunk_statics(config: TrainConfig, loss, optimizer) -> tuple:
     """The static arguments of `train_chunk` after `epochs`: runs that share them share one
     compilation."""
-    limits = (float(config.max_loss), float(config.max_rise), float(config.skip_factor), config.rollback)
+    limits = (float(config.max_loss), float(config.max_rise), float(config.skip_factor))
     return (loss, optimizer, limits, config.horizon is not None)
 
 

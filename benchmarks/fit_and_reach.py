@@ -209,6 +209,8 @@ def markdown(results, config, seeds: int = 1, out=None, ef_epochs: int | None = 
     )
     # The command that measured these rows: a run of some datasets names them.
     args = "" if seeds == 1 else f" --seeds {seeds}"
+    if config.epochs != configuration("demo").epochs:
+        args += f" --epochs {config.epochs}"
     changes = config_changes(config)
     args += "".join(f" --set {k}={json.dumps(v) if not isinstance(v, str) else v}" for k, v in changes.items())
     if set(results) != set(DATASETS):

@@ -416,6 +416,10 @@ def test_fit_and_reach_measures_a_change_of_the_demo_configuration(bench, capsys
     assert "`python benchmarks/fit_and_reach.py --set decoders=all --set max_rise=20.0 --datasets lasa:Leaf_2`" in text
     assert "defaults with `decoders=all`, `max_rise=20.0` on each dataset" in text
     assert fit_and_reach.run_settings(config)["config"]["max_rise"] == 20.0
+    # Another number of epochs is part of the command that measured the rows.
+    longer = dataclasses.replace(demo, epochs=demo.epochs + 350)
+    text = fit_and_reach.markdown({"lasa:Leaf_2": {"ensemble": row, "single": row}}, longer, seeds=3)
+    assert f"`python benchmarks/fit_and_reach.py --seeds 3 --epochs {demo.epochs + 350} --datasets lasa:Leaf_2`" in text
     for bad, match in [("max_rise", "FIELD=VALUE"), ("width=3", "FIELD=VALUE"), ("seed=1", "FIELD=VALUE"),
                        ("max_rise=0.5", "`max_rise`")]:  # fmt: skip
         with pytest.raises(SystemExit):

@@ -94,6 +94,13 @@ def _nonnegative(text: str) -> float:
     return value
 
 
+def _quantile(text: str) -> float:
+    value = _finite(text)
+    if not 0 <= value <= 1:
+        raise argparse.ArgumentTypeError(f"must be a number in [0, 1], got {text!r}")
+    return value
+
+
 def _one_line(err: BaseException) -> str:
     text = str(err).strip() or type(err).__name__
     if type(err).__module__.startswith("equinox"):
@@ -359,7 +366,11 @@ def cmd_evaluate(args):
         from .evaluate import control_config
 
         # A baseline has no latent system to control: `evaluate` reports its keys as null.
-        control = control_config(model, dataset, uncertainty=args.uncertainty) if isinstance(model, GCF) else True
+        control = (
+            control_config(model, dataset, uncertainty=args.uncertainty, floor_quantile=args.floor_quantile)
+            if isinstance(model, GCF)
+            else True
+        )
     result = evaluate(model, dataset, grid=args.grid, control=control)
     if args.json:
         print(_json(result))
@@ -636,6 +647,11 @@ def _parser() -> _Parser:
         "--uncertainty", choices=("position", "latent"), default="position",
         help="what the controller penalises: the uncertainty at the decoded position (default) "
         "or the paper's latent sigma_z (gcf.control.ControlConfig.uncertainty)",
+    )
+    p.add_argument(
+        "--floor-quantile", type=_quantile, default=None, metavar="Q",
+        help="penalise the uncertainty above this quantile of its level on the demonstrations "
+        "(default: the median for the position, 0.95 for sigma_z; gcf.control.uncertainty_floor)",
     )
     p.set_defaults(func=cmd_evaluate)
 

@@ -136,7 +136,7 @@ CONTROL_U_MAX = 1.0
 CONTROL_U_RELATIVE = 0.5
 
 
-def control_config(model: GCF, dataset, **changes) -> ControlConfig:
+def control_config(model: GCF, dataset, *, floor_quantile: float | None = None, **changes) -> ControlConfig:
     """The uncertainty-aware controller that `evaluate` scores: `gcf.control.ControlConfig`'s
     default weights, penalising the uncertainty at the position a latent state decodes to
     (`uncertainty="position"`: `σ_x` on the start manifold, the uncertainty map's measure)
@@ -145,8 +145,9 @@ def control_config(model: GCF, dataset, **changes) -> ControlConfig:
     position, the 95th percentile for `σ_z`), its norm bounded by `CONTROL_U_MAX` and the
     applied control by `CONTROL_U_RELATIVE` times the latent flow's speed, at the step of
     the grid rollouts, with a short horizon and two solver iterations per step so that a
-    grid of rollouts takes about a minute on two cores. `changes` replace any
-    field; the floor follows the measure unless `sigma_floor` is among them.
+    grid of rollouts takes about a minute on two cores. `floor_quantile` takes another
+    quantile of the data's level for the floor (`gcf evaluate --floor-quantile`). `changes`
+    replace any field; the floor follows the measure unless `sigma_floor` is among them.
 
     Why the position's uncertainty: along the grid's rollouts `σ_z` does not rank with the
     distance to the data (the members disagree on the momenta of moving states), and
@@ -160,6 +161,14 @@ def control_config(model: GCF, dataset, **changes) -> ControlConfig:
     from .control import data_start_action, uncertainty_floor
 
     measure = changes.get("uncertainty", "position")
+    if measure not in CONTROL_FLOOR_QUANTILE:
+        raise ValueError(f"`uncertainty` must be one of {tuple(CONTROL_FLOOR_QUANTILE)}, got {measure!r}.")
+    if floor_quantile is not None and "sigma_floor" in changes:
+        raise ValueError(
+            f"`floor_quantile` ({floor_quantile!r}) and `sigma_floor` ({changes['sigma_floor']!r}) "
+            "both set the floor: give one."
+        )
+    quantile = CONTROL_FLOOR_QUANTILE[measure] if floor_quantile is None else floor_quantile
     fields = dict(
         horizon=16, iterations=2, cost_stride=4, dt=rollout_duration(dataset) / (GRID_STEPS - 1),
         uncertainty=measure, start_action=data_start_action(dataset), u_max=CONTROL_U_MAX,
@@ -167,7 +176,7 @@ def control_config(model: GCF, dataset, **changes) -> ControlConfig:
     )  # fmt: skip
     if "sigma_floor" not in changes:
         fields["sigma_floor"] = (
-            uncertainty_floor(model, dataset, quantile=CONTROL_FLOOR_QUANTILE[measure], uncertainty=measure)
+            uncertainty_floor(model, dataset, quantile=quantile, uncertainty=measure)
             if model.ensemble > 1
             else 0.0
         )

@@ -87,6 +87,11 @@ def test_evaluate_json(run_dir, capsys):
     latent = json.loads(out.strip().splitlines()[-1])
     assert code == 0 and latent["convergence_ratio"] == result["convergence_ratio"]
     assert 0.0 <= latent["convergence_ratio_control"] <= 1.0
+    # Another floor for the controller: the same rollouts without control.
+    code, out, _ = gcf_cli(capsys, "evaluate", run_dir, "--json", "--grid", "3", "--floor-quantile", "0.9")
+    higher = json.loads(out.strip().splitlines()[-1])
+    assert code == 0 and higher["convergence_ratio"] == result["convergence_ratio"]
+    assert 0.0 <= higher["convergence_ratio_control"] <= 1.0
 
 
 def test_predict_from_a_position(run_dir, capsys):
@@ -157,6 +162,7 @@ def test_help_and_bad_input(run_dir, capsys, tmp_path):
         (["train", "--out", "{tmp}", "--dataset", "coupled_system:abc"], "coupled_system:D"),
         (["train", "--out", "{tmp}", "--dataset", "quantum:3"], "takes no parameter"),
         (["evaluate", "{run}", "--grid", "0", "--json"], "--grid"),
+        (["evaluate", "{run}", "--floor-quantile", "1.5"], "--floor-quantile"),
         (["predict", "{run}", "--start", "0.1", "--duration", "nan"], "--duration"),
         (["predict", "{run}", "--start", "0.1", "--duration", "inf"], "--duration"),
         (["predict", "{run}", "--start", "0.1", "--duration", "-1"], "--duration"),

@@ -125,6 +125,22 @@ def test_rollout_uncertainty_splits_the_grid_rollouts_at_the_data():
         gcf.evaluate.rollout_uncertainty(model, dataset, grid=3, eps=0.0)
 
 
+def test_the_evaluated_controller_takes_another_quantile_for_its_floor():
+    dataset, _ = synthetic()
+    model = gcf.GCF(2, key=jr.key(1), ensemble=3, num_flows=2, features=16)
+    default = gcf.evaluate.control_config(model, dataset)
+    higher = gcf.evaluate.control_config(model, dataset, floor_quantile=0.9)
+    assert default.sigma_floor == gcf.control.uncertainty_floor(model, dataset, quantile=0.5, uncertainty="position")
+    assert higher.sigma_floor == gcf.control.uncertainty_floor(model, dataset, quantile=0.9, uncertainty="position")
+    assert higher.sigma_floor > default.sigma_floor
+    with pytest.raises(ValueError, match="floor_quantile"):
+        gcf.evaluate.control_config(model, dataset, floor_quantile=0.9, sigma_floor=1.0)
+    with pytest.raises(ValueError, match="quantile"):
+        gcf.evaluate.control_config(model, dataset, floor_quantile=1.5)
+    with pytest.raises(ValueError, match="uncertainty"):
+        gcf.evaluate.control_config(model, dataset, uncertainty="speed")
+
+
 def test_many_starts_are_scored_in_batches_of_one_program(monkeypatch):
     from gcf_jax import evaluate
 

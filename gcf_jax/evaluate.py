@@ -13,6 +13,7 @@ are GCF's.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import equinox as eqx
@@ -160,27 +161,22 @@ def control_config(model: GCF, dataset, *, floor_quantile: float | None = None, 
     """
     from .control import data_start_action, uncertainty_floor
 
-    measure = changes.get("uncertainty", "position")
-    if measure not in CONTROL_FLOOR_QUANTILE:
-        raise ValueError(f"`uncertainty` must be one of {tuple(CONTROL_FLOOR_QUANTILE)}, got {measure!r}.")
     if floor_quantile is not None and "sigma_floor" in changes:
         raise ValueError(
             f"`floor_quantile` ({floor_quantile!r}) and `sigma_floor` ({changes['sigma_floor']!r}) "
             "both set the floor: give one."
         )
-    quantile = CONTROL_FLOOR_QUANTILE[measure] if floor_quantile is None else floor_quantile
     fields = dict(
         horizon=16, iterations=2, cost_stride=4, dt=rollout_duration(dataset) / (GRID_STEPS - 1),
-        uncertainty=measure, start_action=data_start_action(dataset), u_max=CONTROL_U_MAX,
+        uncertainty="position", start_action=data_start_action(dataset), u_max=CONTROL_U_MAX,
         u_relative=CONTROL_U_RELATIVE,
     )  # fmt: skip
-    if "sigma_floor" not in changes:
-        fields["sigma_floor"] = (
-            uncertainty_floor(model, dataset, quantile=quantile, uncertainty=measure)
-            if model.ensemble > 1
-            else 0.0
-        )
-    return ControlConfig(**{**fields, **changes})
+    config = ControlConfig(**{**fields, **changes})  # checks every field, the measure included
+    if "sigma_floor" in changes or model.ensemble == 1:  # one member has no uncertainty: floor 0
+        return config
+    quantile = CONTROL_FLOOR_QUANTILE[config.uncertainty] if floor_quantile is None else floor_quantile
+    floor = uncertainty_floor(model, dataset, quantile=quantile, uncertainty=config.uncertainty)
+    return dataclasses.replace(config, sigma_floor=floor)
 
 
 def evaluate(

@@ -1,8 +1,8 @@
 """Fit and reach: one configuration that reproduces the demonstrations and returns to them.
 
     python benchmarks/fit_and_reach.py [--datasets lasa:Leaf_2 lasa:Snake ...] [--epochs N]
-        [--seeds S] [--ef-port] [--set FIELD=VALUE ...] [--digilets DIR] [--runs DIR]
-        [--out benchmarks/results] [--quick]
+        [--seeds S] [--ef-port] [--set FIELD=VALUE ...] [--floor-quantile Q] [--digilets DIR]
+        [--runs DIR] [--out benchmarks/results] [--quick]
 
 For each dataset, with the defaults of `gcf train` (`gcf_jax.recipes`: `DEMO_MODEL` and
 `configuration("demo")`, untouched across datasets), trains a five-member ensemble and,
@@ -26,6 +26,10 @@ With `--set FIELD=VALUE` (repeatable) a field of the demo's `TrainConfig` is cha
 every model, to measure an idea against the default with the same command (e.g. `--set
 max_rise=10`); the results and their command name the change. VALUE is read as JSON
 (`10`, `0.5`, `true`, `null`), else as a string (`--set decoders=all`).
+
+With `--floor-quantile Q` the evaluated controller's floor is the `Q` quantile of the data's
+`σ_x` instead of the median (`gcf evaluate --floor-quantile`); the training does not depend
+on it, so with `--runs DIR` the same runs are scored under another floor without training.
 
 With `--seeds S` every model is trained with seeds `0 … S-1` (model keys and training seeds)
 and each figure is the mean over seeds, with its standard deviation beside it: one training
@@ -72,13 +76,18 @@ EF = {
 # The port's training for datasets without an official figure: as the figures above were made.
 EF_PORT_EPOCHS = 400
 
-# The evaluated controller's fixed settings (`gcf.evaluate.control_config`): rows measured
-# with another controller are not this run's.
-CONTROLLER = {
-    "floor_quantile": gcf.evaluate.CONTROL_FLOOR_QUANTILE["position"],
-    "u_max": gcf.evaluate.CONTROL_U_MAX,
-    "u_relative": gcf.evaluate.CONTROL_U_RELATIVE,
-}
+DEFAULT_FLOOR_QUANTILE = gcf.evaluate.CONTROL_FLOOR_QUANTILE["position"]
+
+
+def controller(floor_quantile: float = DEFAULT_FLOOR_QUANTILE) -> dict:
+    """The evaluated controller's settings (`gcf.evaluate.control_config`, its floor at
+    `floor_quantile` of the data's σ_x): rows measured with another controller are not this
+    run's."""
+    return {
+        "floor_quantile": floor_quantile,
+        "u_max": gcf.evaluate.CONTROL_U_MAX,
+        "u_relative": gcf.evaluate.CONTROL_U_RELATIVE,
+    }
 
 DATASETS = ["lasa:Leaf_2", "lasa:Snake", "lasa:Spoon", "lasa:GShape", "digilets:l", "digilets:e"]
 
@@ -99,10 +108,11 @@ def end_speed(dataset) -> float:
     return float(np.median([v[-1] / v.max() for v in speeds if v.max() > 0]))
 
 
-def measure(spec, run_dir, *, config, ensemble, root, seed=0):
+def measure(spec, run_dir, *, config, ensemble, root, seed=0, floor_quantile=DEFAULT_FLOOR_QUANTILE):
     t0 = time.perf_counter()
     model, dataset, history, seconds = trained(spec, run_dir, config=config, ensemble=ensemble, root=root, seed=seed)
-    result = gcf.evaluate.evaluate(model, dataset)
+    control = gcf.evaluate.control_config(model, dataset, floor_quantile=floor_quantile)
+    result = gcf.evaluate.evaluate(model, dataset, control=control)
     row = {
         "ensemble": ensemble,
         "train_seconds": seconds,
@@ -124,7 +134,7 @@ def measure(spec, run_dir, *, config, ensemble, root, seed=0):
         row["sigma_x_spearman"] = gcf.evaluate.uncertainty_map(model, dataset)["spearman"]
     if ensemble > 1:
         # Whether the controller's uncertainty along the grid's rollouts says where the data are.
-        row["rollout_uncertainty"] = gcf.evaluate.rollout_uncertainty(model, dataset)
+        row["rollout_uncertainty"] = gcf.evaluate.rollout_uncertainty(model, dataset, control=control)
     row["seconds_total"] = time.perf_counter() - t0
     return row
 
@@ -201,7 +211,9 @@ def _dtwd(row, seeds: int) -> str:
     return _pm(row, "dtwd_mean", 1) if seeds > 1 else f"{row['dtwd_mean']:.1f} ± {row['dtwd_std']:.1f}"
 
 
-def markdown(results, config, seeds: int = 1, out=None, ef_epochs: int | None = None) -> str:
+def markdown(
+    results, config, seeds: int = 1, out=None, ef_epochs: int | None = None, floor_quantile: float = DEFAULT_FLOOR_QUANTILE
+) -> str:
     over = (
         f" Each figure is the mean over seeds 0–{seeds - 1} ± its standard deviation over them "
         "(DTWD: of the mean over the demonstrations)."
@@ -213,6 +225,8 @@ def markdown(results, config, seeds: int = 1, out=None, ef_epochs: int | None = 
         args += f" --epochs {config.epochs}"
     changes = config_changes(config)
     args += "".join(f" --set {k}={json.dumps(v) if not isinstance(v, str) else v}" for k, v in changes.items())
+    if floor_quantile != DEFAULT_FLOOR_QUANTILE:
+        args += f" --floor-quantile {floor_quantile:g}"
     if set(results) != set(DATASETS):
         args += " --datasets " + " ".join(results)
     has_port = any("ef_port" in r for r in results.values())
@@ -240,8 +254,8 @@ def markdown(results, config, seeds: int = 1, out=None, ef_epochs: int | None = 
         f"`gcf train` defaults{changed} on each dataset ({config.epochs} epochs, N = 5 and a separately "
         "trained N = 1). Convergence ratios from the 10 × 10 grid of `gcf evaluate` (starts at "
         "rest, s = s0), without and with the uncertainty-aware control (`gcf.evaluate.control_config`: "
-        f"the floor at the {CONTROLLER['floor_quantile']:g} quantile of the data's σ_x, the control's norm at most "
-        f"{CONTROLLER['u_max']:g} and {CONTROLLER['u_relative']:g}× the latent flow's speed). EF: the official "
+        f"the floor at the {floor_quantile:g} quantile of the data's σ_x, the control's norm at most "
+        f"{gcf.evaluate.CONTROL_U_MAX:g} and {gcf.evaluate.CONTROL_U_RELATIVE:g}× the latent flow's speed). EF: the official "
         "Euclideanizing-Flows code on the same demonstrations. From the data's starts: the "
         "same rollouts from each demonstration's first position, at rest, which bounds what "
         "the grid's ratio can be expected to reach; the data's end speed: the demonstrations' "
@@ -337,10 +351,17 @@ def main(argv=None):
         "--set", type=setting, action="append", default=[], metavar="FIELD=VALUE",
         help="change a field of the demo's TrainConfig for every model (repeatable; VALUE as JSON, else a string)",
     )
+    parser.add_argument(
+        "--floor-quantile", type=float, default=DEFAULT_FLOOR_QUANTILE, metavar="Q",
+        help=f"the evaluated controller's floor at this quantile of the data's σ_x (default {DEFAULT_FLOOR_QUANTILE:g}); "
+        "the training does not depend on it, so `--runs` of another floor are measured, not retrained",
+    )
     args = parser.parse_args(argv)
     if args.seeds < 1:
         parser.error(f"--seeds must be >= 1, got {args.seeds}")
-    seeds = args.seeds
+    if not 0 <= args.floor_quantile <= 1:
+        parser.error(f"--floor-quantile must be a number in [0, 1], got {args.floor_quantile}")
+    seeds, floor = args.seeds, args.floor_quantile
 
     try:
         config = dataclasses.replace(configuration("demo", epochs=args.epochs), **dict(args.set))
@@ -354,7 +375,7 @@ def main(argv=None):
     runs = pathlib.Path(args.runs or tempfile.mkdtemp(prefix="fit_and_reach_"))
     # Datasets measured before with the same settings keep their rows; these are redone.
     ef_epochs = (4 if args.quick else EF_PORT_EPOCHS) if args.ef_port else None
-    settings = run_settings(config, seeds, ef_epochs)
+    settings = run_settings(config, seeds, ef_epochs, floor)
     results = {k: v for k, v in earlier_rows(args.out, "fit_and_reach", settings).items() if k not in datasets}
     for spec in datasets:
         release_compiled()
@@ -369,7 +390,8 @@ def main(argv=None):
         try:
             rows = {
                 kind: over_seeds([
-                    measure(spec, runs / f"{seed_dir(s)}{suffix}", config=config, ensemble=n, root=root, seed=s)
+                    measure(spec, runs / f"{seed_dir(s)}{suffix}", config=config, ensemble=n, root=root, seed=s,
+                            floor_quantile=floor)
                     for s in range(seeds)
                 ])
                 for kind, (n, suffix) in models.items()
@@ -379,7 +401,7 @@ def main(argv=None):
         except ValueError as err:  # recorded, and the next dataset runs
             results[spec] = {"skipped": f"{type(err).__name__}: {err}"}
             print(f"{spec}: failed: {err}", flush=True)
-            write(args.out, results, config, seeds, ef_epochs)
+            write(args.out, results, config, seeds, ef_epochs, floor)
             continue
         results[spec] = rows
         e, o = rows["ensemble"], rows["single"]
@@ -391,18 +413,19 @@ def main(argv=None):
             f"trained in {e['train_seconds']:.0f} s",
             flush=True,
         )
-        write(args.out, results, config, seeds, ef_epochs)  # after every dataset: a long run keeps what it measured
-    return write(args.out, results, config, seeds, ef_epochs, say=True)
+        write(args.out, results, config, seeds, ef_epochs, floor)  # after every dataset: a long run keeps what it measured
+    return write(args.out, results, config, seeds, ef_epochs, floor, say=True)
 
 
-def run_settings(config, seeds: int = 1, ef_epochs: int | None = None) -> dict:
-    """What the rows were measured with: the training configuration, the model and, when
-    more than one, the number of seeds; with `--ef-port`, the port's epochs."""
+def run_settings(config, seeds: int = 1, ef_epochs: int | None = None, floor_quantile: float = DEFAULT_FLOOR_QUANTILE) -> dict:
+    """What the rows were measured with: the training configuration, the model, the
+    controller and, when more than one, the number of seeds; with `--ef-port`, the port's
+    epochs."""
     settings = {
         "config": dataclasses.asdict(config),
         "model": dict(DEMO_MODEL),
         "ef_reference": {k: {"dtwd": v[0], "convergence_ratio": v[1]} for k, v in EF.items()},
-        "controller": CONTROLLER,
+        "controller": controller(floor_quantile),
     }
     if seeds > 1:  # one-seed records keep the settings they were written with
         settings["seeds"] = seeds
@@ -411,11 +434,12 @@ def run_settings(config, seeds: int = 1, ef_epochs: int | None = None) -> dict:
     return settings
 
 
-def write(out, results, config, seeds=1, ef_epochs=None, *, say=False):
+def write(out, results, config, seeds=1, ef_epochs=None, floor_quantile=DEFAULT_FLOOR_QUANTILE, *, say=False):
     order = lambda k: DATASETS.index(k) if k in DATASETS else len(DATASETS)
     ordered = {k: results[k] for k in sorted(results, key=order)}
-    text = markdown(ordered, config, seeds, out, ef_epochs)
-    return write_results(out, "fit_and_reach", run_settings(config, seeds, ef_epochs), ordered, text, say=say)
+    text = markdown(ordered, config, seeds, out, ef_epochs, floor_quantile)
+    settings = run_settings(config, seeds, ef_epochs, floor_quantile)
+    return write_results(out, "fit_and_reach", settings, ordered, text, say=say)
 
 
 if __name__ == "__main__":

@@ -487,7 +487,15 @@ def uncertainty_map(model: GCF, dataset, *, n: int = 60, margin: float = 0.25) -
     return {"positions": starts[:, :d], "sigma_x": sigma, "distance": distance, "spearman": float(rho)}
 
 
-def rollout_uncertainty(model: GCF, dataset, *, grid: int = 10, margin: float = 0.1, eps: float = CONVERGENCE_EPS) -> dict:
+def rollout_uncertainty(
+    model: GCF,
+    dataset,
+    *,
+    grid: int = 10,
+    margin: float = 0.1,
+    eps: float = CONVERGENCE_EPS,
+    control=None,  # a ControlConfig or None; unannotated so a bad one gets our ValueError
+) -> dict:
     """Whether the uncertainty-aware control can pull the grid's rollouts towards the data:
     the controller's uncertainty (`control_config`'s measure, `gcf.control.uncertainty`)
     along the rollouts of the convergence grid without control, split into the steps on the
@@ -496,6 +504,14 @@ def rollout_uncertainty(model: GCF, dataset, *, grid: int = 10, margin: float = 
     The controller penalises that uncertainty above `control_config`'s floor; it helps only
     where the rollouts' steps off the data lie above the floor and above the steps on it.
     When `off_data_median <= on_data_median`, lowering it does not lead towards the data.
+
+    **Arguments:**
+
+    - `model`, `dataset`: a trained ensemble and its data.
+    - `grid`, `margin`: the `grid × grid` starts of `grid_starts`.
+    - `eps`: the band around the data (normalised units).
+    - `control`: the controller whose measure, floor and step are used (default
+      `control_config(model, dataset)`, the one `evaluate` scores).
 
     **Returns:** a JSON-ready dict: `on_data_median`, `off_data_median`, `sigma_floor` (the
     controller's), `off_data_above_floor` (fraction of the off-data steps above it),
@@ -512,7 +528,8 @@ def rollout_uncertainty(model: GCF, dataset, *, grid: int = 10, margin: float = 
     check_type("model", model, GCF, "gcf.GCF")
     check_count(grid=grid)
     as_float("eps", eps, low=0.0)
-    config = control_config(model, dataset)
+    config = control_config(model, dataset) if control is None else control
+    check_type("control", config, ControlConfig, "gcf.control.ControlConfig or None")
     steps = int(round(rollout_duration(dataset) / config.dt))
     result = rollout_many(model, grid_starts(dataset, n=grid, margin=margin), steps, config=config, control=False)
     d = dataset.dim

@@ -380,6 +380,14 @@ def test_fit_and_reach_gives_means_and_spreads_over_seeds(bench):
     assert f"{CONTROL_U_RELATIVE:g}× the latent flow's speed" in text
     with pytest.raises(SystemExit):
         fit_and_reach.main(["--seeds", "0"])
+    # Another floor is another controller: its rows, its settings and its command say so.
+    assert controller["floor_quantile"] == fit_and_reach.DEFAULT_FLOOR_QUANTILE and "--floor-quantile" not in text
+    assert fit_and_reach.run_settings(config, floor_quantile=0.9)["controller"]["floor_quantile"] == 0.9
+    text_q = fit_and_reach.markdown({"lasa:Leaf_2": {"ensemble": one, "single": one}}, config, floor_quantile=0.9)
+    assert "`python benchmarks/fit_and_reach.py --floor-quantile 0.9 --datasets lasa:Leaf_2`" in text_q
+    assert "the floor at the 0.9 quantile of the data's σ_x" in text_q
+    with pytest.raises(SystemExit):
+        fit_and_reach.main(["--floor-quantile", "1.5", "--quick"])
     # Rows that record the ratio from the data's own starts show it beside the N = 1 model's.
     extra = {"convergence_ratio_data_starts": 0.75, "data_end_speed": 0.5}
     text = fit_and_reach.markdown({"lasa:Leaf_2": {"ensemble": {**one, **extra}, "single": {**one, **extra}}}, config)

@@ -123,6 +123,13 @@ def test_rollout_uncertainty_splits_the_grid_rollouts_at_the_data():
     assert -1.0 <= unc["distance_spearman"] <= 1.0
     with pytest.raises(ValueError, match="eps"):
         gcf.evaluate.rollout_uncertainty(model, dataset, grid=3, eps=0.0)
+    # Another controller's floor splits the same steps against its own floor.
+    higher = gcf.evaluate.control_config(model, dataset, floor_quantile=0.9)
+    other = gcf.evaluate.rollout_uncertainty(model, dataset, grid=3, control=higher)
+    assert other["sigma_floor"] == higher.sigma_floor > config.sigma_floor
+    assert other["off_data_median"] == unc["off_data_median"] and other["off_data_above_floor"] <= unc["off_data_above_floor"]
+    with pytest.raises(ValueError, match="control"):
+        gcf.evaluate.rollout_uncertainty(model, dataset, grid=3, control="median")
 
 
 def test_the_evaluated_controller_takes_another_quantile_for_its_floor():

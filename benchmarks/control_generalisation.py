@@ -6,8 +6,9 @@ the convergence ratio (eps 0.02, normalised positions against the demonstrations
 three settings of the default model (`gcf.recipes.configuration()`, N = 5):
 
 - `ensemble + control`: the ensemble with the controller that `gcf evaluate` scores
-  (`gcf.evaluate.control_config`: the uncertainty of the decoded position, above its
-  median on the demonstrations);
+  (`gcf.evaluate.control_config`: the uncertainty of the decoded position, above a
+  quantile of it on the demonstrations, `gcf.evaluate.CONTROL_FLOOR_QUANTILE`; the results
+  file records the floor it was measured with);
 - `ensemble, no control`: the same latent flow with `u = 0`;
 - `single member + control`: a one-member GCF made of member 0 (its uncertainty is zero,
   so the control vanishes: the paper's ablation point, without retraining).

@@ -28,7 +28,8 @@ max_rise=10`); the results and their command name the change. VALUE is read as J
 (`10`, `0.5`, `true`, `null`), else as a string (`--set decoders=all`).
 
 With `--floor-quantile Q` the evaluated controller's floor is the `Q` quantile of the data's
-`σ_x` instead of the median (`gcf evaluate --floor-quantile`); the training does not depend
+`σ_x` instead of `gcf.evaluate.CONTROL_FLOOR_QUANTILE`'s (`gcf evaluate --floor-quantile`),
+as in `results/fit_and_reach_floor_0.5/` and `_floor_0.9/`; the training does not depend
 on it, so with `--runs DIR` the same runs are scored under another floor without training.
 
 With `--seeds S` every model is trained with seeds `0 … S-1` (model keys and training seeds)

@@ -651,7 +651,7 @@ def _parser() -> _Parser:
     p.add_argument(
         "--floor-quantile", type=_quantile, default=None, metavar="Q",
         help="penalise the uncertainty above this quantile of its level on the demonstrations "
-        "(default: the median for the position, 0.95 for sigma_z; gcf.control.uncertainty_floor)",
+        "(default: 0.75 for the position, 0.95 for sigma_z; gcf.control.uncertainty_floor)",
     )
     p.set_defaults(func=cmd_evaluate)
 

@@ -116,11 +116,14 @@ CONVERGENCE_EPS = 0.02  # the convergence ratio's band around the data (normalis
 
 
 # The quantile of the controller's uncertainty on the data above which it is penalised
-# (`gcf.control.uncertainty_floor`), per measure. The position's at its median: at the 95th
-# percentile the rollouts' uncertainty stays under the floor off the data as well, and the
-# control does nothing (docs/guide.md, "Fit and reach"); `σ_z` at its 95th percentile: lower
+# (`gcf.control.uncertainty_floor`), per measure. The position's at its 0.75 quantile: at the
+# 95th percentile the rollouts' uncertainty stays under the floor off the data as well, and
+# the control does nothing; at the median it acts on half of the data's own states, and on
+# the symbols it pushes rollouts off them (DigiLeTs `a`: 0.921 without control, 0.902 with it
+# at the median, 0.920 at 0.75), while on the benchmark's six datasets the two floors differ
+# by at most 0.007 (docs/guide.md, "Fit and reach"). `σ_z` at its 95th percentile: lower
 # floors pull the latent state towards rest.
-CONTROL_FLOOR_QUANTILE = {"position": 0.5, "latent": 0.95}
+CONTROL_FLOOR_QUANTILE = {"position": 0.75, "latent": 0.95}
 
 # The evaluated controller's bound on `|u|` (normalised latent units per unit time), below
 # the latent flow's own median speed on the data (1.5 on Leaf_2, 1.8 on GShape, 4.5 on DigiLeTs
@@ -142,8 +145,8 @@ def control_config(model: GCF, dataset, *, floor_quantile: float | None = None, 
     default weights, penalising the uncertainty at the position a latent state decodes to
     (`uncertainty="position"`: `σ_x` on the start manifold, the uncertainty map's measure)
     above a quantile of the ensemble's level on its own demonstrations
-    (`gcf.control.uncertainty_floor` at `CONTROL_FLOOR_QUANTILE`: the median for the
-    position, the 95th percentile for `σ_z`), its norm bounded by `CONTROL_U_MAX` and the
+    (`gcf.control.uncertainty_floor` at `CONTROL_FLOOR_QUANTILE`: the 0.75 quantile for
+    the position, the 95th percentile for `σ_z`), its norm bounded by `CONTROL_U_MAX` and the
     applied control by `CONTROL_U_RELATIVE` times the latent flow's speed, at the step of
     the grid rollouts, with a short horizon and two solver iterations per step so that a
     grid of rollouts takes about a minute on two cores. `floor_quantile` takes another

@@ -183,10 +183,11 @@ def test_position_uncertainty_is_sigma_x_at_the_decoded_start(model, data, confi
 def test_evaluations_controller_penalises_the_position_uncertainty(model, data):
     config = gcf.evaluate.control_config(model, data)
     assert config.uncertainty == "position" and config.start_action == gcf.control.data_start_action(data)
-    # The position's floor is its median on the data, `σ_z`'s its 95th percentile.
+    # The position's floor is its 0.75 quantile on the data, `σ_z`'s its 95th percentile.
+    floor = gcf.control.uncertainty_floor(model, data, uncertainty="position", quantile=0.75)
+    assert config.sigma_floor == pytest.approx(floor)
     median = gcf.control.uncertainty_floor(model, data, uncertainty="position", quantile=0.5)
-    assert config.sigma_floor == pytest.approx(median)
-    assert median < gcf.control.uncertainty_floor(model, data, uncertainty="position")
+    assert median < floor < gcf.control.uncertainty_floor(model, data, uncertainty="position")
     latent = gcf.evaluate.control_config(model, data, uncertainty="latent")
     assert latent.sigma_floor == pytest.approx(gcf.control.uncertainty_floor(model, data))
 

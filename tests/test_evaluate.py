@@ -137,7 +137,8 @@ def test_the_evaluated_controller_takes_another_quantile_for_its_floor():
     model = gcf.GCF(2, key=jr.key(1), ensemble=3, num_flows=2, features=16)
     default = gcf.evaluate.control_config(model, dataset)
     higher = gcf.evaluate.control_config(model, dataset, floor_quantile=0.9)
-    assert default.sigma_floor == gcf.control.uncertainty_floor(model, dataset, quantile=0.5, uncertainty="position")
+    quantile = gcf.evaluate.CONTROL_FLOOR_QUANTILE["position"]
+    assert default.sigma_floor == gcf.control.uncertainty_floor(model, dataset, quantile=quantile, uncertainty="position")
     assert higher.sigma_floor == gcf.control.uncertainty_floor(model, dataset, quantile=0.9, uncertainty="position")
     assert higher.sigma_floor > default.sigma_floor
     with pytest.raises(ValueError, match="floor_quantile"):

@@ -77,18 +77,8 @@ EF = {
 # The port's training for datasets without an official figure: as the figures above were made.
 EF_PORT_EPOCHS = 400
 
+# The evaluated controller's floor (`gcf.evaluate.control_config`) unless `--floor-quantile`.
 DEFAULT_FLOOR_QUANTILE = gcf.evaluate.CONTROL_FLOOR_QUANTILE["position"]
-
-
-def controller(floor_quantile: float = DEFAULT_FLOOR_QUANTILE) -> dict:
-    """The evaluated controller's settings (`gcf.evaluate.control_config`, its floor at
-    `floor_quantile` of the data's σ_x): rows measured with another controller are not this
-    run's."""
-    return {
-        "floor_quantile": floor_quantile,
-        "u_max": gcf.evaluate.CONTROL_U_MAX,
-        "u_relative": gcf.evaluate.CONTROL_U_RELATIVE,
-    }
 
 DATASETS = ["lasa:Leaf_2", "lasa:Snake", "lasa:Spoon", "lasa:GShape", "digilets:l", "digilets:e"]
 
@@ -426,7 +416,12 @@ def run_settings(config, seeds: int = 1, ef_epochs: int | None = None, floor_qua
         "config": dataclasses.asdict(config),
         "model": dict(DEMO_MODEL),
         "ef_reference": {k: {"dtwd": v[0], "convergence_ratio": v[1]} for k, v in EF.items()},
-        "controller": controller(floor_quantile),
+        # Rows measured with another controller are not this run's.
+        "controller": {
+            "floor_quantile": floor_quantile,
+            "u_max": gcf.evaluate.CONTROL_U_MAX,
+            "u_relative": gcf.evaluate.CONTROL_U_RELATIVE,
+        },
     }
     if seeds > 1:  # one-seed records keep the settings they were written with
         settings["seeds"] = seeds

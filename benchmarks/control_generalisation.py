@@ -99,6 +99,7 @@ def main(argv=None):
         "ensemble": model.ensemble,
         "grid": grid,
         "config": dataclasses.asdict(config),
+        "floor_quantile": gcf.evaluate.CONTROL_FLOOR_QUANTILE[config.uncertainty],
         "paper_gcf_with_control": "0.69 ± 0.19",
         **{
             name: {k: r[k] for k in ("mean", "std", "ratios", "steps", "diverged", "seconds")}

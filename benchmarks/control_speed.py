@@ -5,8 +5,8 @@ warm-started solve over a 2 s horizon at the data's sample time (LASA after ×4
 downsampling; 2 s of data time is converted to normalised time with the dataset's
 normaliser), applying the first control and shifting the plan. The model is the default
 one (`gcf.recipes.configuration()`), the cost the evaluated controller's
-(`gcf.evaluate.control_config`: the uncertainty of the decoded position above its median on
-the data) at that horizon and step. Target: under 50 ms, so a 10 Hz controller has room.
+(`gcf.evaluate.control_config`: the uncertainty of the decoded position above a quantile of
+it on the data, `gcf.evaluate.CONTROL_FLOOR_QUANTILE`) at that horizon and step. Target: under 50 ms, so a 10 Hz controller has room.
 
     python benchmarks/control_speed.py [--model DIR] [--iterations 1] [--stride 15]
 
@@ -94,6 +94,7 @@ def main(argv=None):
         "cost_stride": args.stride,
         "uncertainty": config.uncertainty,
         "sigma_floor": config.sigma_floor,
+        "floor_quantile": gcf.evaluate.CONTROL_FLOOR_QUANTILE[config.uncertainty],
         "ms_median": float(np.median(ms)),
         "ms_mean": float(ms.mean()),
         "ms_min": float(ms.min()),

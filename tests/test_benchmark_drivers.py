@@ -13,6 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from gcf_jax.evaluate import CONTROL_FLOOR_QUANTILE
+
 BENCH = pathlib.Path(__file__).resolve().parents[1] / "benchmarks"
 
 
@@ -211,8 +213,10 @@ def test_quick_control_generalisation_scores_the_evaluated_controller(bench, tmp
     summary = control_generalisation.main(["--quick", "--out", str(tmp_path)])
     record = json.loads((tmp_path / "control_generalisation.json").read_text())
     assert (tmp_path / "control_violin.png").stat().st_size > 0
-    # The controller `gcf evaluate` scores: the position's uncertainty above its median.
+    # The controller `gcf evaluate` scores: the position's uncertainty above a quantile of it
+    # on the data (`gcf.evaluate.CONTROL_FLOOR_QUANTILE`).
     assert record["config"]["uncertainty"] == "position" and record["config"]["sigma_floor"] > 0
+    assert record["floor_quantile"] == CONTROL_FLOOR_QUANTILE["position"]
     for name in ("ensemble + control", "ensemble, no control", "single member + control"):
         # The damped oscillator is one-dimensional: a grid of 2 is two starts.
         assert len(record[name]["ratios"]) == 2 and 0.0 <= record[name]["mean"] <= 1.0

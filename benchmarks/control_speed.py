@@ -32,7 +32,9 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 def control_contrast(model, dataset, config, *, far=0.1):
     """Mean `|u|` of the first solve from demonstration states against grid starts (margin
     0.1, at rest with the data's initial action) farther than `far` from every
-    demonstration point (normalised): how much more the controller acts off the data."""
+    demonstration point (normalised): how much more the controller acts off the data. The
+    per-state values' median and 90th percentile on the data say whether a few states or
+    most of them carry the mean."""
     from scipy.spatial import cKDTree
 
     from gcf_jax.evaluate import grid_starts
@@ -46,9 +48,17 @@ def control_contrast(model, dataset, config, *, far=0.1):
     on = np.concatenate(dataset.states)[::10]
     starts = grid_starts(dataset, n=10)
     dist, _ = cKDTree(np.concatenate(dataset.positions)).query(starts[:, : dataset.dim])
-    u_on = float(np.mean(batched(jnp.asarray(on))))
+    per_state = np.asarray(batched(jnp.asarray(on)))
+    u_on = float(np.mean(per_state))
     u_off = float(np.mean(batched(jnp.asarray(starts[dist > far]))))
-    return {"u_on_data": u_on, "u_off_data": u_off, "u_ratio": u_on / u_off, "off_data_starts": int(np.sum(dist > far))}
+    return {
+        "u_on_data": u_on,
+        "u_on_data_median": float(np.median(per_state)),
+        "u_on_data_p90": float(np.quantile(per_state, 0.9)),
+        "u_off_data": u_off,
+        "u_ratio": u_on / u_off,
+        "off_data_starts": int(np.sum(dist > far)),
+    }
 
 
 def main(argv=None):

@@ -1,5 +1,5 @@
 """The experiment drivers of `benchmarks/` (`ablations.py`, `handwriting.py`, `quantum.py`,
-`gpu.sh`, `control_generalisation.py`, `export_speed.py`, `interpretability.py`, `ef_official.py`, `safe_stop.py`, `scalability.py`, `trials_speed.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
+`gpu.sh`, `control_generalisation.py`, `control_speed.py`, `export_speed.py`, `interpretability.py`, `ef_official.py`, `safe_stop.py`, `scalability.py`, `trials_speed.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
 ordering sentences say whether the paper's ordering holds."""
 
 import dataclasses
@@ -501,3 +501,20 @@ def test_fit_and_reach_measures_a_run_it_finds_without_training_it(bench, tmp_pa
     # The data's end speed: each demonstration's last |p| over its largest (d = 1: |p|).
     speeds = [np.abs(np.asarray(x)[:, 1]) for x in first[1].states]
     assert fit_and_reach.end_speed(first[1]) == pytest.approx(np.median([v[-1] / v.max() for v in speeds]))
+
+
+def test_control_contrast_reports_the_spread_of_the_control_on_the_data(bench, data):
+    import jax.random as jr
+    from control_speed import control_contrast
+
+    import gcf_jax as gcf
+
+    model = gcf.GCF(data.dim, key=jr.key(0), ensemble=2, num_flows=2, features=16)
+    config = gcf.evaluate.control_config(model, data, horizon=4, iterations=1)
+    contrast = control_contrast(model, data, config)
+    assert contrast["off_data_starts"] > 0
+    values = [contrast[k] for k in ("u_on_data", "u_on_data_median", "u_on_data_p90", "u_off_data")]
+    assert np.all(np.isfinite(values)) and min(values) >= 0.0
+    # Every planned control is within the bound, so its mean over a plan is too.
+    assert contrast["u_on_data_median"] <= contrast["u_on_data_p90"] <= config.u_max + 1e-6
+    assert contrast["u_ratio"] == pytest.approx(contrast["u_on_data"] / contrast["u_off_data"])

@@ -6,7 +6,8 @@ downsampling; 2 s of data time is converted to normalised time with the dataset'
 normaliser), applying the first control and shifting the plan. The model is the default
 one (`gcf.recipes.configuration()`), the cost the evaluated controller's
 (`gcf.evaluate.control_config`: the uncertainty of the decoded position above a quantile of
-it on the data, `gcf.evaluate.CONTROL_FLOOR_QUANTILE`) at that horizon and step. Target: under 50 ms, so a 10 Hz controller has room.
+it on the data, `gcf.evaluate.CONTROL_FLOOR_QUANTILE`) at that horizon and step. Target:
+under 50 ms, so a 10 Hz controller has room.
 
     python benchmarks/control_speed.py [--model DIR] [--iterations 1] [--stride 15]
 
@@ -48,16 +49,16 @@ def control_contrast(model, dataset, config, *, far=0.1):
     on = np.concatenate(dataset.states)[::10]
     starts = grid_starts(dataset, n=10)
     dist, _ = cKDTree(np.concatenate(dataset.positions)).query(starts[:, : dataset.dim])
-    per_state = np.asarray(batched(jnp.asarray(on)))
-    u_on = float(np.mean(per_state))
-    u_off = float(np.mean(batched(jnp.asarray(starts[dist > far]))))
+    off = starts[dist > far]
+    u_on = np.asarray(batched(jnp.asarray(on)))
+    u_off = float(np.mean(batched(jnp.asarray(off))))
     return {
-        "u_on_data": u_on,
-        "u_on_data_median": float(np.median(per_state)),
-        "u_on_data_p90": float(np.quantile(per_state, 0.9)),
+        "u_on_data": float(np.mean(u_on)),
+        "u_on_data_median": float(np.median(u_on)),
+        "u_on_data_p90": float(np.quantile(u_on, 0.9)),
         "u_off_data": u_off,
-        "u_ratio": u_on / u_off,
-        "off_data_starts": int(np.sum(dist > far)),
+        "u_ratio": float(np.mean(u_on)) / u_off,
+        "off_data_starts": len(off),
     }
 
 

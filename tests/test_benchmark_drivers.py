@@ -1,6 +1,7 @@
 """The experiment drivers of `benchmarks/` (`ablations.py`, `handwriting.py`, `quantum.py`,
-`gpu.sh`, `control_generalisation.py`, `control_speed.py`, `export_speed.py`, `interpretability.py`, `ef_official.py`, `safe_stop.py`, `scalability.py`, `trials_speed.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
-ordering sentences say whether the paper's ordering holds."""
+`gpu.sh`, `control_generalisation.py`, `export_speed.py`, `interpretability.py`, `ef_official.py`, `safe_stop.py`, `scalability.py`, `trials_speed.py`; `spring_mesh.py` in test_trials.py): their quick runs write their files, and their
+ordering sentences say whether the paper's ordering holds; `control_speed.py`'s contrast of
+the control on and off the data."""
 
 import dataclasses
 import json
